@@ -1,0 +1,29 @@
+# The two commands of the README: `make demo` and `make test`. Both create .venv from nothing.
+PY := .venv/bin/python
+PYTEST_ARGS ?=
+
+.PHONY: setup demo test test-fast bench validator clean
+
+setup:
+	@bash scripts/setup.sh
+
+demo: setup
+	$(PY) -m markerless demo
+
+test: setup validator
+	$(PY) -m pytest -n 2 $(PYTEST_ARGS)
+
+test-fast: setup
+	$(PY) -m pytest -n 2 -m "not slow" $(PYTEST_ARGS)
+
+bench: setup
+	$(PY) bench/run.py
+
+# Khronos glTF-Validator for the glTF tests (npm, pinned in package.json / package-lock.json).
+validator:
+	@if command -v npm >/dev/null 2>&1 && [ -f package.json ]; then \
+		[ -d node_modules/gltf-validator ] || npm ci --no-audit --no-fund --silent; \
+	else echo "validator: npm not found; glTF validation tests will fail" >&2; fi
+
+clean:
+	rm -rf .venv .tools node_modules .pytest_cache

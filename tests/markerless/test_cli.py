@@ -1,0 +1,69 @@
+import subprocess
+import sys
+
+import pytest
+
+from markerless import __version__
+from markerless.cli import cli
+
+SUBCOMMANDS = ["calibrate", "sync", "detect", "track", "retarget", "run", "batch", "synth", "eval", "demo"]
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, "-m", "markerless", *args], capture_output=True, text=True, timeout=120)
+
+
+def test_help_lists_every_subcommand():
+    r = _run("--help")
+    assert r.returncode == 0, r.stderr
+    for name in SUBCOMMANDS:
+        assert f"\n  {name} " in r.stdout, name
+    assert "faces" in _run("detect", "--help").stdout
+    t = _run("track", "--help").stdout
+    assert "face" in t and "body" in t
+
+
+def test_help_imports_no_heavy_module():
+    code = (
+        "import sys; from markerless.cli import main\n"
+        "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
+        "heavy = [m for m in ('torch', 'cv2', 'mrcal', 'av', 'kornia', 'casadi', 'scipy', 'numpy') if m in sys.modules]\n"
+        "print('HEAVY=' + ','.join(heavy))"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().splitlines()[-1] == "HEAVY=", r.stdout
+
+
+def test_version():
+    r = _run("--version")
+    assert r.returncode == 0 and __version__ in r.stdout
+
+
+@pytest.mark.parametrize("args", [["batch"], ["run", "TAKE"], ["eval", "A", "B"], ["track", "face"]])
+def test_unbuilt_commands_say_so_and_exit_2(args):
+    r = _run(*args)
+    assert r.returncode == 2
+    assert "not built yet" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_user_error_is_one_line_exit_2(tmp_path):
+    # a take folder without take.json or videos: a MarkerlessError, not a traceback
+    r = _run("sync", str(tmp_path))
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    assert r.stderr.startswith("markerless: error: ")
+    assert "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_usage_error_exit_2():
+    r = _run("sync")
+    assert r.returncode == 2 and "Usage" in r.stderr
+
+
+def test_verbosity_options_parse():
+    from click.testing import CliRunner
+
+    res = CliRunner().invoke(cli, ["-vv", "-q", "--help"])
+    assert res.exit_code == 0
