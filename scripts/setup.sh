@@ -58,4 +58,6 @@ fi
 
 echo "setup: $("$PY" --version) at $PY; $("$UV" --version)" >&2
 export UV_PYTHON="$PY"
+# use the system trust store (corporate proxies, distro CA bundles)
+export UV_NATIVE_TLS="${UV_NATIVE_TLS:-1}"
 "$UV" sync --frozen --quiet
