@@ -66,7 +66,11 @@ class atomic_path:
     def __exit__(self, exc_type, exc, tb) -> bool:
         assert self.tmp is not None  # internal invariant, set in __enter__
         if exc_type is None:
-            os.replace(self.tmp, self.path)
+            try:
+                os.replace(self.tmp, self.path)
+            except BaseException:
+                self.tmp.unlink(missing_ok=True)
+                raise
         else:
             self.tmp.unlink(missing_ok=True)
         return False

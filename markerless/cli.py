@@ -122,6 +122,10 @@ def sync(take: str, method: str, max_offset: int | None, dry_run: bool, as_json:
 
     result = sync_take(take, method=method, max_offset=max_offset, write=not dry_run)
     _print_result(result, as_json)
+    if not result.get("ok", False):
+        from capture.errors import CameraError
+
+        raise CameraError(result.get("message") or "some cameras could not be synchronised; take.json left unchanged")
 
 
 # --------------------------------------------------------------------------- tracking
@@ -190,11 +194,60 @@ def batch(args) -> None:
     _not_built("batch")
 
 
-@cli.command(context_settings={"ignore_unknown_options": True})
-@click.argument("args", nargs=-1, type=click.UNPROCESSED)
-def synth(args) -> None:
-    """Render a synthetic take with exact ground truth: --preset NAME -o TAKE."""
-    _not_built("synth")
+_SYNTH_PRESETS = ["calib-stereo", "calib-ring4", "face-mono", "face-stereo", "walk4", "bvh4", "full"]
+
+
+@cli.command()
+@click.option("--preset", type=click.Choice(_SYNTH_PRESETS), help="What to render (see below).")
+@click.option("--spec", type=click.Path(dir_okay=False), help="A scene spec JSON (data-synthetic/scenes/*.json) instead of --preset and the options.")
+@click.option("-o", "--output", required=True, type=click.Path(), help="Take folder to create.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Random seed: same seed, same bytes.")
+@click.option("--cameras", type=click.IntRange(1, 32), help="Number of cameras (ring presets).")
+@click.option("--size", metavar="WxH", help="Image size, e.g. 320x240 (even numbers).")
+@click.option("--seconds", type=float, help="Length of the performance (calibration presets: of the board video).")
+@click.option("--fps", type=float, help="Frames per second.")
+@click.option("--motion", type=click.Path(dir_okay=False), help="BVH file driving the body (bvh4; also walk4, full).")
+@click.option("--noise", "noise", type=float, metavar="SIGMA", help="Sensor noise, grey levels (standard deviation).")
+@click.option("--overwrite", is_flag=True, help="Replace an existing take folder (once the new one is complete).")
+@click.option("--workers", type=click.IntRange(min=1), help="Rendering processes (default: CPUs, at most 4).")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+@click.pass_context
+def synth(ctx, preset, spec, output, seed, cameras, size, seconds, fps, motion, noise, overwrite, workers, as_json) -> None:
+    """Render a synthetic take with exact ground truth (TAKE/truth/).
+
+    \b
+    Presets:
+      calib-stereo  board videos for a stereo pair (chessboard, distortion on)
+      calib-ring4   board videos for 4 cameras around a volume (ChArUco)
+      face-mono     one camera, a head 0.5-1 m away turning and making expressions
+      face-stereo   a stereo pair watching a head 0.5-1 m away
+      walk4         a person walking in a 4-camera ring
+      bvh4          the body driven by a BVH file (--motion) in a 4-camera ring
+      full          board videos + a walking body with a Candide face, 4-camera ring
+
+    Nothing is written unless the whole take renders: it is built in a temporary folder
+    beside OUTPUT and renamed into place at the end.
+    """
+    from capture.errors import InputError
+    from markerless.synthetic.presets import SynthOptions, options_from_spec, parse_size, synthesize
+
+    if spec:
+        if preset:
+            raise InputError("give either --preset or --spec, not both")
+        opts = options_from_spec(spec)
+    elif not preset:
+        raise InputError("choose a preset with --preset NAME (see markerless synth --help)")
+    else:
+        opts = SynthOptions(preset=preset, seed=seed, cameras=cameras, size=parse_size(size) if size else None,
+                            seconds=seconds, fps=fps, motion=motion, noise=noise)
+    quiet = ctx.obj.get("quiet", 0) if ctx.obj else 0
+    summary = synthesize(output, opts, overwrite=overwrite, progress=not quiet and not as_json and sys.stderr.isatty(),
+                         workers=workers)
+    if as_json:
+        _print_result(summary, True)
+    elif not quiet:
+        click.echo(f"wrote {summary['take']}: preset {summary['preset']}, {len(summary['cameras'])} cameras, "
+                   f"{summary['frames']} frames + {summary['calibration_frames']} board frames, {len(summary['files'])} files")
 
 
 @cli.command("eval", context_settings={"ignore_unknown_options": True})

@@ -1,0 +1,524 @@
+"""Synthetic takes by preset: what ``markerless synth --preset NAME -o TAKE`` renders.
+
+Each preset builds a :class:`Scene` (a rig, a frame count and a function giving the meshes
+and lighting of a frame, plus the ground truth) and optionally a board plan for calibration
+videos. :func:`synthesize` validates every option first, renders into a temporary folder
+beside ``TAKE`` and renames it into place only when everything has been written, so a bad
+option or a crash leaves nothing behind. Same options and seed, same bytes.
+
+Take layout (DESIGN.md)::
+
+    TAKE/take.json            markerless.take v1 (fps, cameras, frame_offsets, board)
+    TAKE/videos/<camera>.mp4  the performance (H.264)
+    TAKE/calib/<camera>.mp4   board videos (calibration presets and "full")
+    TAKE/truth/rig.json       the rig that rendered it
+    TAKE/truth/boards.json    board pose per calibration frame
+    TAKE/truth/body.json      skeleton motion (walk4, bvh4, full)
+    TAKE/truth/face.json      head pose and animation units (face-mono, face-stereo, full)
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from capture.errors import FileFormatError, InputError
+
+__all__ = ["SynthOptions", "PRESETS", "parse_size", "synthesize", "preset_help"]
+
+TAKE_FORMAT_NOTE = "rendered by markerless synth"
+
+
+@dataclass(frozen=True)
+class SynthOptions:
+    """Options of one synthetic take (None: the preset's default).
+
+    Attributes
+    ----------
+    preset : str
+    seed : int
+    cameras : int or None
+        Number of cameras (presets with a ring of cameras; the stereo presets need 2, mono 1).
+    size : (int, int) or None
+        ``(w, h)`` pixels, both even.
+    seconds : float or None
+        Length of the performance (and of the board videos for the calibration presets).
+    fps : float or None
+    motion : Path or None
+        BVH file driving the body (``bvh4``; ``walk4`` and ``full`` use it instead of the
+        procedural walk when given).
+    noise : float or None
+        Gaussian sensor noise, grey levels (standard deviation).
+    calib_frames : int or None
+        Number of board poses in the calibration videos.
+    """
+
+    preset: str
+    seed: int = 0
+    cameras: int | None = None
+    size: tuple[int, int] | None = None
+    seconds: float | None = None
+    fps: float | None = None
+    motion: Path | None = None
+    noise: float | None = None
+    calib_frames: int | None = None
+
+
+@dataclass(frozen=True)
+class _Preset:
+    description: str
+    cameras: int
+    size: tuple[int, int]
+    seconds: float
+    fps: float
+    noise: float
+    board: str | None = None  # board spec of the calibration videos
+    calib_frames: int = 0
+    performance: str | None = None  # "walk", "bvh", "face", "full"
+    rig: str = "ring"  # "ring", "stereo", "mono"
+    fixed_cameras: int | None = None
+
+
+PRESETS: dict[str, _Preset] = {
+    "calib-stereo": _Preset("board videos for a stereo pair (chessboard, distortion on)", 2, (640, 480), 0.0, 10.0, 1.0,
+                            board="chessboard:9x6:0.04", calib_frames=40, rig="stereo", fixed_cameras=2),
+    "calib-ring4": _Preset("board videos for 4 cameras around a volume (ChArUco)", 4, (640, 480), 0.0, 10.0, 1.0,
+                           board="charuco:8x6:0.06:0.045:DICT_4X4_50", calib_frames=40, rig="ring"),
+    "face-mono": _Preset("one camera, a head 0.5-1 m away turning and making expressions", 1, (320, 240), 3.0, 30.0,
+                         1.0, performance="face", rig="mono", fixed_cameras=1),
+    "face-stereo": _Preset("a stereo pair watching a head 0.5-1 m away", 2, (320, 240), 3.0, 30.0, 1.0,
+                           performance="face", rig="stereo", fixed_cameras=2),
+    "walk4": _Preset("a person walking in a 4-camera ring", 4, (320, 240), 2.0, 30.0, 1.0, performance="walk"),
+    "bvh4": _Preset("the body driven by a BVH file (--motion) in a 4-camera ring", 4, (320, 240), 2.0, 30.0, 1.0,
+                    performance="bvh"),
+    "full": _Preset("board videos + a walking body with a Candide face, 4-camera ring", 4, (320, 240), 2.0, 30.0, 1.0,
+                    board="charuco:8x6:0.06:0.045:DICT_4X4_50", calib_frames=30, performance="full"),
+}
+
+
+def preset_help() -> str:
+    """One line per preset, for ``--help``."""
+    return "\n".join(f"{name:13s} {p.description}" for name, p in PRESETS.items())
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """Parse ``"WxH"`` into ``(w, h)``; both positive and even (H.264 4:2:0).
+
+    Raises
+    ------
+    InputError
+        With an example of a valid size.
+    """
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", str(text))
+    if not m:
+        raise InputError(f"size {text!r}: expected WIDTHxHEIGHT, e.g. 320x240")
+    w, h = int(m.group(1)), int(m.group(2))
+    if w < 16 or h < 16 or w > 8192 or h > 8192:
+        raise InputError(f"size {text!r}: width and height must be between 16 and 8192 pixels, e.g. 320x240")
+    if w % 2 or h % 2:
+        raise InputError(f"size {text!r}: width and height must be even (H.264 4:2:0), e.g. 320x240")
+    return w, h
+
+
+# ----------------------------------------------------------------------------- validation
+
+
+def _resolve(opts: SynthOptions) -> tuple[_Preset, SynthOptions]:
+    """Check every option and fill in the preset's defaults; raises before anything is written."""
+    if opts.preset not in PRESETS:
+        raise InputError(f"unknown preset {opts.preset!r}; choose one of: {', '.join(PRESETS)}")
+    p = PRESETS[opts.preset]
+    if isinstance(opts.seed, bool) or not isinstance(opts.seed, int) or opts.seed < 0:
+        raise InputError(f"seed must be a non-negative whole number, not {opts.seed!r}")
+    cams = p.cameras if opts.cameras is None else opts.cameras
+    if p.fixed_cameras is not None and cams != p.fixed_cameras:
+        raise InputError(f"preset {opts.preset} has exactly {p.fixed_cameras} camera(s); --cameras {cams} does not fit")
+    if not 1 <= cams <= 32:
+        raise InputError(f"--cameras must be between 1 and 32, not {cams}")
+    if p.rig == "ring" and cams < 2:
+        raise InputError(f"preset {opts.preset} needs at least 2 cameras, not {cams}")
+    size = p.size if opts.size is None else parse_size(f"{opts.size[0]}x{opts.size[1]}")
+    fps = p.fps if opts.fps is None else float(opts.fps)
+    if not (0 < fps <= 240):
+        raise InputError(f"--fps must be in (0, 240], not {opts.fps}")
+    seconds = p.seconds if opts.seconds is None else float(opts.seconds)
+    if p.performance and not (0 < seconds <= 600):
+        raise InputError(f"--seconds must be in (0, 600], not {opts.seconds}")
+    calib_frames = p.calib_frames if opts.calib_frames is None else int(opts.calib_frames)
+    if p.board and p.performance is None and opts.seconds is not None and opts.calib_frames is None:
+        if not (0 < seconds <= 600):
+            raise InputError(f"--seconds must be in (0, 600], not {opts.seconds}")
+        calib_frames = max(1, round(seconds * fps))  # calibration presets: --seconds sets the board video length
+    if p.board and calib_frames < 1:
+        raise InputError(f"calibration frames must be at least 1, not {calib_frames}")
+    noise = p.noise if opts.noise is None else float(opts.noise)
+    if not (0 <= noise <= 64):
+        raise InputError(f"--noise must be between 0 and 64 grey levels, not {opts.noise}")
+    motion = opts.motion
+    if p.performance == "bvh" and motion is None:
+        raise InputError("preset bvh4 needs --motion FILE.bvh")
+    if motion is not None:
+        if p.performance not in ("bvh", "walk", "full"):
+            raise InputError(f"preset {opts.preset} has no body to drive with --motion")
+        motion = Path(motion)
+        if not motion.is_file():
+            raise FileFormatError(motion, "BVH file not found")
+    return p, replace(opts, cameras=cams, size=size, fps=fps, seconds=seconds, noise=noise, motion=motion,
+                      calib_frames=calib_frames)
+
+
+# ----------------------------------------------------------------------------- scene plans
+
+
+@dataclass
+class _Plan:
+    rig: Any
+    fps: float
+    n_frames: int
+    frame_meshes: Callable[[int], tuple[list, dict]] | None  # frame -> (meshes, render kwargs)
+    truth: dict[str, Callable[[Path], Any]] = field(default_factory=dict)
+    board: str | None = None
+    board_poses: Any = None
+    info: dict = field(default_factory=dict)
+
+
+def _make_rig(p: _Preset, o: SynthOptions):
+    from markerless.synthetic.virtual_rig import ring_rig, stereo_rig
+
+    if p.rig == "stereo":
+        if p.performance == "face":
+            return stereo_rig(o.size, baseline_m=0.12, seed=o.seed, distance_m=0.7, height_m=1.5)
+        return stereo_rig(o.size, baseline_m=0.12, seed=o.seed)
+    if p.rig == "mono":
+        from calibration.rig import Rig
+
+        rig = stereo_rig(o.size, baseline_m=0.02, seed=o.seed, distance_m=0.7, height_m=1.5)
+        return Rig((rig.cameras[0],), {"synthetic": {"kind": "mono", "seed": o.seed}})
+    return ring_rig(o.cameras, radius_m=3.0, height_m=1.6, size=o.size, seed=o.seed)
+
+
+def _body_motion(p: _Preset, o: SynthOptions, n: int):
+    from tracking.body.skeleton import default_skeleton
+
+    from markerless.synthetic.walk import bvh_to_default_skeleton, procedural_walk
+
+    skel = default_skeleton()
+    if o.motion is not None:
+        from retarget.bvh import read_bvh
+        from tracking.body.motion import Motion
+
+        src = read_bvh(o.motion)
+        m = bvh_to_default_skeleton(src, skel)
+        if m.n_frames < 1:
+            raise FileFormatError(o.motion, "the BVH has no frames")
+        # resample to the take's frame rate by nearest source frame (exact truth either way)
+        import numpy as np
+
+        t = np.arange(n) / o.fps
+        idx = np.minimum(np.round(t * m.fps).astype(int), m.n_frames - 1)
+        return Motion(m.skeleton, o.fps, m.root_translation_m[idx], m.rotations_xyzw[idx])
+    return procedural_walk(skel, n, o.fps, speed_m_s=1.2, seed=o.seed, path="circle")
+
+
+def _plan(p: _Preset, o: SynthOptions) -> _Plan:
+    rig = _make_rig(p, o)
+    n = max(1, round(o.seconds * o.fps)) if p.performance else 0
+    plan = _Plan(rig=rig, fps=o.fps, n_frames=n, frame_meshes=None)
+    if p.board:
+        from markerless.synthetic.boards import board_poses
+
+        plan.board = p.board
+        plan.board_poses = board_poses(rig, p.board, o.calib_frames, o.seed)
+    if p.performance in ("walk", "bvh", "full"):
+        from markerless.synthetic.body import body_model, face_track_on_body, posed_body_meshes
+        from markerless.synthetic.face import au_curves
+        from markerless.synthetic.scene import LIGHTING_PRESETS, scene_meshes
+        from tracking.body.bodyfile import write_body_json
+        from tracking.body.kinematics import motion_global_transforms
+
+        motion = _body_motion(p, o, n)
+        body = body_model(motion.skeleton, seed=o.seed)
+        T = motion_global_transforms(motion)
+        scene = scene_meshes(o.seed)
+        light = LIGHTING_PRESETS["studio"].render_kwargs()
+        with_face = p.performance == "full"
+        if with_face:
+            au, au_names = au_curves(n, o.fps, o.seed)
+
+        def frame_meshes(f: int):
+            if with_face:
+                parts = posed_body_meshes(body, T[f], face=o.seed, au=dict(zip(au_names, au[f])))
+            else:
+                parts = posed_body_meshes(body, T[f])
+            return scene + parts, light
+
+        plan.frame_meshes = frame_meshes
+        plan.truth["body.json"] = lambda path: write_body_json(path, motion)
+        if with_face:
+            from tracking.face.facefile import write_face_json
+
+            plan.truth["face.json"] = lambda path: write_face_json(
+                path, face_track_on_body(body, T, o.seed, au, au_names, o.fps)
+            )
+        plan.info["performance"] = "bvh" if o.motion is not None else "procedural walk"
+        if o.motion is not None:
+            plan.info["motion_source"] = Path(o.motion).name
+    elif p.performance == "face":
+        from markerless.synthetic.face import face_performance
+        from markerless.synthetic.scene import lighting_sequence, scene_meshes
+        from tracking.face.facefile import write_face_json
+
+        perf = face_performance(n, o.fps, o.seed, pivot_m=(0.0, 1.45, 0.0))
+        lights = lighting_sequence(n, o.fps, o.seed)
+        scene = scene_meshes(o.seed)
+
+        def frame_meshes(f: int):
+            return scene + perf.meshes(f), lights[f].render_kwargs()
+
+        plan.frame_meshes = frame_meshes
+        plan.truth["face.json"] = lambda path: write_face_json(path, perf.track())
+        plan.info["performance"] = "face"
+    return plan
+
+
+# ----------------------------------------------------------------------------- rendering
+
+_WORKER_PLAN: _Plan | None = None
+_WORKER_NOISE = 0.0
+_WORKER_SEED = 0
+
+
+def _init_worker(options: SynthOptions) -> None:
+    """Worker-process initialiser: rebuild the (deterministic) plan from the options."""
+    global _WORKER_PLAN, _WORKER_NOISE, _WORKER_SEED
+    p, o = _resolve(options)
+    _WORKER_PLAN, _WORKER_NOISE, _WORKER_SEED = _plan(p, o), float(o.noise), int(o.seed)
+
+
+def _render_frame(f: int) -> list:
+    """Render frame ``f`` in every camera (runs in worker processes; reads the module globals)."""
+    import numpy as np
+
+    from markerless.synthetic.noise import add_sensor_noise
+    from markerless.synthetic.raster import render
+
+    plan = _WORKER_PLAN
+    meshes, kwargs = plan.frame_meshes(f)
+    out = []
+    for ci, cam in enumerate(plan.rig.cameras):
+        img = render(meshes, cam, supersample=2, **kwargs).image
+        if _WORKER_NOISE > 0:
+            img = add_sensor_noise(img, _WORKER_NOISE, np.random.default_rng([_WORKER_SEED, 7, f, ci]))
+        out.append(img)
+    return out
+
+
+def _progress(enabled: bool, total: int, label: str):
+    if not enabled:
+        return None
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    prog = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                    transient=True)
+    prog.start()
+    prog.add_task(label, total=total)
+    return prog
+
+
+def _render_videos(plan: _Plan, folder: Path, o: SynthOptions, workers: int, progress: bool) -> dict:
+    from capture.video_writer import VideoWriter
+
+    global _WORKER_PLAN, _WORKER_NOISE, _WORKER_SEED
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = {c.name: folder / f"{c.name}.mp4" for c in plan.rig.cameras}
+    writers = {c.name: VideoWriter(paths[c.name], plan.fps, c.image_size) for c in plan.rig.cameras}
+    _WORKER_PLAN, _WORKER_NOISE, _WORKER_SEED = plan, float(o.noise), int(o.seed)
+    bar = _progress(progress, plan.n_frames, f"rendering {plan.n_frames} frames x {len(paths)} cameras")
+    try:
+        frames = range(plan.n_frames)
+        if workers > 1 and plan.n_frames > 1:
+            import multiprocessing as mp
+
+            # spawn, not fork: the parent may run threads (decoders, BLAS); workers rebuild the plan
+            with mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(o,)) as pool:
+                results = pool.imap(_render_frame, frames, chunksize=1)
+                for imgs in results:
+                    for c, img in zip(plan.rig.cameras, imgs):
+                        writers[c.name].write(img)
+                    if bar:
+                        bar.advance(0)
+        else:
+            for f in frames:
+                for c, img in zip(plan.rig.cameras, _render_frame(f)):
+                    writers[c.name].write(img)
+                if bar:
+                    bar.advance(0)
+        for w in writers.values():
+            w.close()
+    finally:
+        _WORKER_PLAN = None
+        if bar:
+            bar.stop()
+    return paths
+
+
+def _render_board_videos(plan: _Plan, folder: Path, o: SynthOptions, progress: bool) -> dict:
+    from capture.video_writer import VideoWriter
+    from markerless.synthetic.boards import blur_plan, iter_board_frames
+
+    folder.mkdir(parents=True, exist_ok=True)
+    n = len(plan.board_poses)
+    paths = {c.name: folder / f"{c.name}.mp4" for c in plan.rig.cameras}
+    writers = {c.name: VideoWriter(paths[c.name], plan.fps if plan.n_frames == 0 else 10.0, c.image_size)
+               for c in plan.rig.cameras}
+    bar = _progress(progress, n, f"rendering {n} board frames x {len(paths)} cameras")
+    try:
+        for _, images in iter_board_frames(plan.rig, plan.board, plan.board_poses, seed=o.seed,
+                                           noise_sigma=o.noise, blurred=blur_plan(n, o.seed)):
+            for name, img in images.items():
+                writers[name].write(img)
+            if bar:
+                bar.advance(0)
+        for w in writers.values():
+            w.close()
+    finally:
+        if bar:
+            bar.stop()
+    return paths
+
+
+def synthesize(output: str | os.PathLike, options: SynthOptions, *, overwrite: bool = False, progress: bool = False,
+               workers: int | None = None) -> dict:
+    """Render a synthetic take with exact ground truth into ``output``.
+
+    Parameters
+    ----------
+    output : path-like
+        The take folder to create. It must not exist (or be empty) unless ``overwrite``.
+    options : SynthOptions
+    overwrite : bool
+        Replace an existing take folder (only once the new one is complete).
+    progress : bool
+        Show progress bars.
+    workers : int or None
+        Processes rendering frames in parallel (default: the number of CPUs, at most 4).
+        The output does not depend on it.
+
+    Returns
+    -------
+    dict
+        Summary: preset, take folder, cameras, frames, fps, files written.
+
+    Raises
+    ------
+    InputError, FileFormatError
+        Bad options or an unreadable BVH; nothing is written.
+    """
+    p, o = _resolve(options)
+    out = Path(output)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out} exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()) and not overwrite:
+        raise InputError(f"{out} exists and is not empty; choose another folder or pass --overwrite")
+    plan = _plan(p, o)  # reads the BVH: raises before anything is written
+    workers = min(4, os.cpu_count() or 1) if workers is None else max(1, int(workers))
+
+    from calibration.rig import write_rig
+    from capture.jsonfile import write_json
+    from capture.take import Take, write_take_json
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    try:
+        videos, calib = {}, {}
+        if plan.frame_meshes is not None:
+            videos = _render_videos(plan, tmp / "videos", o, workers, progress)
+        if plan.board is not None:
+            calib = _render_board_videos(plan, tmp / "calib", o, progress)
+        truth = tmp / "truth"
+        write_rig(truth / "rig.json", plan.rig)
+        if plan.board is not None:
+            from markerless.synthetic.boards import boards_truth_doc
+
+            write_json(truth / "boards.json", boards_truth_doc(plan.board, plan.board_poses))
+        for name, writer in plan.truth.items():
+            writer(truth / name)
+        info = {
+            "synthetic": {
+                "preset": o.preset,
+                "seed": o.seed,
+                "size": list(o.size),
+                "noise": o.noise,
+                "note": TAKE_FORMAT_NOTE,
+                **plan.info,
+            }
+        }
+        if plan.board is not None:
+            info["calib_fps"] = plan.fps if plan.n_frames == 0 else 10.0
+        take = Take(root=tmp, fps=plan.fps, cameras=plan.rig.names, videos=videos,
+                    frame_offsets={c: 0 for c in plan.rig.names}, board=plan.board, calib_videos=calib, info=info)
+        write_take_json(tmp, take)
+        _swap_into_place(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    files = sorted(str(q.relative_to(out)) for q in out.rglob("*") if q.is_file())
+    return {
+        "preset": o.preset,
+        "take": str(out),
+        "cameras": list(plan.rig.names),
+        "frames": plan.n_frames,
+        "calibration_frames": 0 if plan.board is None else len(plan.board_poses),
+        "fps": plan.fps,
+        "size": list(o.size),
+        "seed": o.seed,
+        "files": files,
+    }
+
+
+def _swap_into_place(tmp: Path, out: Path) -> None:
+    """Rename the finished folder onto ``out``; an old ``out`` is removed only afterwards."""
+    if out.exists():
+        old = out.with_name(f".{out.name}.old-{os.getpid()}")
+        os.replace(out, old)
+        try:
+            os.replace(tmp, out)
+        except BaseException:
+            os.replace(old, out)
+            raise
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, out)
+
+
+def options_from_spec(path: str | os.PathLike) -> SynthOptions:
+    """Read a scene spec (``data-synthetic/scenes/*.json``) into :class:`SynthOptions`.
+
+    Format: ``{"format": "markerless.scene", "version": 1, "preset": ..., "seed": ..., "cameras": ...,
+    "size": [w, h], "seconds": ..., "fps": ..., "noise": ..., "calib_frames": ..., "motion": path}``;
+    a relative ``motion`` is relative to the spec file.
+    """
+    from capture.jsonfile import read_json, require
+
+    doc = read_json(path, format="markerless.scene")
+    preset = require(doc, "preset", path, types=str)
+    kw: dict[str, Any] = {}
+    for key, types in (("seed", int), ("cameras", int), ("seconds", (int, float)), ("fps", (int, float)),
+                       ("noise", (int, float)), ("calib_frames", int)):
+        if key in doc:
+            kw[key] = require(doc, key, path, types=types)
+    if "size" in doc:
+        size = require(doc, "size", path, types=list)
+        if len(size) != 2 or not all(isinstance(v, int) for v in size):
+            raise FileFormatError(path, "expected [width, height]", field="size")
+        kw["size"] = (size[0], size[1])
+    if "motion" in doc:
+        kw["motion"] = (Path(path).parent / require(doc, "motion", path, types=str)).resolve()
+    return SynthOptions(preset=preset, **kw)
+
