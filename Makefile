@@ -2,7 +2,7 @@
 PY := .venv/bin/python
 PYTEST_ARGS ?=
 
-.PHONY: setup demo test test-fast bench validator clean
+.PHONY: setup demo test test-fast bench validator data-synthetic clean
 
 setup:
 	@bash scripts/setup.sh
@@ -15,6 +15,10 @@ test: setup validator
 
 test-fast: setup
 	$(PY) -m pytest -n 2 -m "not slow" $(PYTEST_ARGS)
+
+# The bundled synthetic take, regenerated bit for bit from its scene spec.
+data-synthetic: setup
+	$(PY) -m markerless synth --spec data-synthetic/scenes/demo.json -o data-synthetic/demo --overwrite
 
 bench: setup
 	$(PY) bench/run.py

@@ -21,6 +21,13 @@ board's outer top-left corner at its origin, and corner id 0 at ``(square, squar
 The printed board (:meth:`BoardSpec.texture`) has a white margin one square wide. Seen from the
 printed side with +x to the right and +y down, the top-left square of a chessboard is black; a
 ChArUco board is drawn by OpenCV's ``CharucoBoard.generateImage``.
+
+Detector orders (measured with OpenCV 4.14 on renders of this print and on OpenCV's own 9x6
+stereo images): for a chessboard that is not 180-degree symmetric (``cols + rows`` odd, e.g. 9x6)
+the classic ``findChessboardCorners`` returns the corners in :meth:`BoardSpec.object_points`
+order whatever the in-plane rotation, and ``findChessboardCornersSB`` returns them in exactly the
+reverse order (corner N-1 first). A symmetric chessboard (``cols + rows`` even) cannot be told
+from its 180-degree rotation, and both detectors may return either order.
 """
 
 from __future__ import annotations

@@ -213,7 +213,9 @@ def board_poses(
 
     * **shared** (most frames): every corner inside the image of a primary camera and of its
       neighbouring cameras (those whose optical axes are within 60 degrees of the primary's, or
-      the nearest one), facing their mean centre, tilted by up to ``max_tilt_deg``;
+      the nearest one), facing their mean centre, tilted by up to ``max_tilt_deg``; for
+      converging cameras (a ring) the board goes between the viewers and the point where the
+      optical axes meet, so its size there is set by the rig, not by ``size_range``;
     * **single** (``single_fraction``): every corner inside one camera's image, near or far;
     * **partial** (``partial_fraction``): 30-85 % of the corners inside one camera's image.
 

@@ -89,7 +89,7 @@ PRESETS: dict[str, _Preset] = {
     "calib-stereo": _Preset("board videos for a stereo pair (chessboard, distortion on)", 2, (640, 480), 0.0, 10.0, 1.0,
                             board="chessboard:9x6:0.04", calib_frames=40, rig="stereo", fixed_cameras=2),
     "calib-ring4": _Preset("board videos for 4 cameras around a volume (ChArUco)", 4, (640, 480), 0.0, 10.0, 1.0,
-                           board="charuco:8x6:0.06:0.045:DICT_4X4_50", calib_frames=40, rig="ring"),
+                           board="charuco:8x6:0.12:0.09:DICT_4X4_50", calib_frames=40, rig="ring"),
     "face-mono": _Preset("one camera, a head 0.5-1 m away turning and making expressions", 1, (320, 240), 3.0, 30.0,
                          1.0, performance="face", rig="mono", fixed_cameras=1),
     "face-stereo": _Preset("a stereo pair watching a head 0.5-1 m away", 2, (320, 240), 3.0, 30.0, 1.0,
@@ -98,7 +98,7 @@ PRESETS: dict[str, _Preset] = {
     "bvh4": _Preset("the body driven by a BVH file (--motion) in a 4-camera ring", 4, (320, 240), 2.0, 30.0, 1.0,
                     performance="bvh"),
     "full": _Preset("board videos + a walking body with a Candide face, 4-camera ring", 4, (320, 240), 2.0, 30.0, 1.0,
-                    board="charuco:8x6:0.06:0.045:DICT_4X4_50", calib_frames=30, performance="full"),
+                    board="charuco:8x6:0.12:0.09:DICT_4X4_50", calib_frames=30, performance="full"),
 }
 
 

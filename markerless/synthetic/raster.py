@@ -440,6 +440,10 @@ def rasterize_pinhole(
         xlo = np.where(width > 0, xlo, 0).astype(np.int64)
         nz = np.flatnonzero(width)
         ptri, prow, xlo, width = ptri[nz], prow[nz], xlo[nz], width[nz]
+        # per (triangle, row) pair: 1/z = a x + b along the row; z-buffer index = rowbase + x
+        a_pair = inv[ptri, 0]
+        b_pair = inv[ptri, 1] * prow + inv[ptri, 2]
+        rowbase = (prow - wy0) * ww - wx0
         cum = np.cumsum(width)
         p0 = 0
         while p0 < nz.size:
@@ -448,15 +452,12 @@ def rasterize_pinhole(
             p1 = max(p1, p0 + 1)
             w = width[p0:p1]
             n_frag = int(w.sum())
-            fpair = np.repeat(np.arange(p0, p1), w)
             fstart = np.cumsum(w) - w
-            fx_ = xlo[fpair] + (np.arange(n_frag) - np.repeat(fstart, w))
-            fy_ = prow[fpair]
-            ft = ptri[fpair]
-            invz = inv[ft, 0] * fx_ + inv[ft, 1] * fy_ + inv[ft, 2]
+            fx_ = np.arange(n_frag) + np.repeat(xlo[p0:p1] - fstart, w)
+            invz = np.repeat(a_pair[p0:p1], w) * fx_ + np.repeat(b_pair[p0:p1], w)
             bits = np.maximum(invz, 1e-30).astype(np.float32).view(np.int32).astype(np.int64)
-            key = ((_MAX_F32_BITS - bits) << 32) | ft
-            np.minimum.at(zbuf, (fy_ - wy0) * ww + (fx_ - wx0), key)
+            key = ((_MAX_F32_BITS - bits) << 32) | np.repeat(ptri[p0:p1], w)
+            np.minimum.at(zbuf, np.repeat(rowbase[p0:p1], w) + fx_, key)
             p0 = p1
 
     # -- pass 2: shade each covered pixel once ---------------------------------------------------
@@ -507,9 +508,10 @@ def rasterize_pinhole(
         rgb[sel] = _sample_texture(_pyramid(tex), u[sel], v[sel], lod, texture_filter)
     rgb *= shade[:, None]
     np.clip(rgb, 0.0, 1.0, out=rgb)
-    flat_rgba = rgba.reshape(-1, 4)
-    flat_rgba[pix, :3] = rgb
-    flat_rgba[pix, 3] = 1.0
+    out = np.empty((pix.size, 4), np.float32)
+    out[:, :3] = rgb
+    out[:, 3] = 1.0
+    rgba.reshape(-1, 4)[pix] = out
     depth.reshape(-1)[pix] = (1.0 / D).astype(np.float32)
     mesh_id.reshape(-1)[pix] = tm
     if return_uv:

@@ -92,26 +92,34 @@ def test_chessboard_truth_matches_findChessboardCornersSB_full(stereo):
 
 
 def _charuco_errors(rig, spec, poses, frames):
+    """Per camera: distances (px) between detected ChArUco corners and truth, and the same as a
+    fraction of the local corner spacing (a wrong id would be off by about one spacing or more)."""
     det = cv2.aruco.CharucoDetector(spec.cv_charuco_board())
+    C = spec.corners_per_row
     out = {}
     for name in rig.names:
-        errs = []
+        errs, rel = [], []
         for f in range(len(poses)):
             g = cv2.cvtColor(frames[name][f], cv2.COLOR_BGR2GRAY)
             cc, ids, _, _ = det.detectBoard(255 - g if spec.inverted else g)
             if ids is None:
                 continue
-            errs.append(np.linalg.norm(cc[:, 0] - _truth_px(rig[name], spec, poses[f])[ids[:, 0]], axis=1))
-        out[name] = np.concatenate(errs) if errs else np.zeros(0)
+            truth = _truth_px(rig[name], spec, poses[f])
+            grid = truth.reshape(-1, C, 2)
+            spacing = np.median(np.linalg.norm(np.diff(grid, axis=1), axis=2))
+            e = np.linalg.norm(cc[:, 0] - truth[ids[:, 0]], axis=1)
+            errs.append(e)
+            rel.append(e / spacing)
+        out[name] = (np.concatenate(errs), np.concatenate(rel)) if errs else (np.zeros(0), np.zeros(0))
     return out
 
 
 def test_charuco_truth_matches_CharucoDetector(stereo):
     poses = board_poses(stereo, CHARUCO, 6, seed=4, partial_fraction=0.0)
     frames = render_board_frames(stereo, CHARUCO, poses, seed=4, noise_sigma=0.0)
-    for name, e in _charuco_errors(stereo, CHARUCO, poses, frames).items():
+    for name, (e, rel) in _charuco_errors(stereo, CHARUCO, poses, frames).items():
         assert e.size >= 40, f"{name}: only {e.size} ChArUco corners found"
-        assert e.max() < 1.5  # ids are right: no corner lands on a neighbour (>= 3 px away)
+        assert rel.max() < 0.2  # ids are right: no corner lands near a neighbour's truth
         assert np.median(e) < 0.15 and np.percentile(e, 95) < 0.5, (name, np.median(e), np.percentile(e, 95))
 
 
@@ -121,9 +129,9 @@ def test_charuco_ring_inverted_legacy_truth():
     spec = parse_board_spec("charuco:6x8:0.1:0.075:DICT_5X5_100:legacy:inverted")
     poses = board_poses(rig, spec, 12, seed=5)
     frames = render_board_frames(rig, spec, poses, seed=5, noise_sigma=0.0)
-    for name, e in _charuco_errors(rig, spec, poses, frames).items():
+    for name, (e, rel) in _charuco_errors(rig, spec, poses, frames).items():
         assert e.size >= 30, f"{name}: only {e.size} ChArUco corners found"
-        assert e.max() < 1.5 and np.median(e) < 0.15 and np.percentile(e, 95) < 0.6
+        assert rel.max() < 0.2 and np.median(e) < 0.15 and np.percentile(e, 95) < 0.6, (name, rel.max(), np.median(e))
 
 
 @pytest.mark.parametrize("rig_kind", ["stereo", "ring"])
