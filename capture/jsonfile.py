@@ -19,7 +19,18 @@ from typing import Any
 
 from capture.errors import FileFormatError
 
-__all__ = ["write_json", "read_json", "atomic_write_bytes", "atomic_path", "require"]
+__all__ = ["write_json", "read_json", "atomic_write_bytes", "atomic_path", "require", "default_mode"]
+
+
+def default_mode(directory: bool = False) -> int:
+    """Permission bits a plain ``open()``/``mkdir()`` would give under the current umask.
+
+    Temporary files and folders are created private (0600/0700); what is renamed into place
+    gets these bits instead, so outputs look like any other file the user writes.
+    """
+    mask = os.umask(0)
+    os.umask(mask)
+    return (0o777 if directory else 0o666) & ~mask
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
@@ -67,6 +78,8 @@ class atomic_path:
         assert self.tmp is not None  # internal invariant, set in __enter__
         if exc_type is None:
             try:
+                if self.tmp.exists():
+                    os.chmod(self.tmp, default_mode())
                 os.replace(self.tmp, self.path)
             except BaseException:
                 self.tmp.unlink(missing_ok=True)

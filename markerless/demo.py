@@ -65,9 +65,12 @@ def run_demo(output: str | Path, take_dir: str | Path | None = None) -> dict:
     res = sync_take(take_dir, write=False)
     truth_offsets = dict(take.frame_offsets)
     est = res["frame_offsets"]
-    exact = all(est.get(c) == truth_offsets[c] for c in take.cameras if est.get(c) is not None)
-    click.echo(f"   estimated {est}; truth {truth_offsets}; {'exact' if exact else 'DIFFERENT'}"
-               + ("" if res["ok"] else f" ({res['message']})"))
+    found = [c for c in take.cameras if est.get(c) is not None]
+    exact = all(est[c] == truth_offsets[c] for c in found)
+    unsure = [c for c in take.cameras if est.get(c) is None]
+    click.echo(f"   estimated {est}; truth {truth_offsets}: "
+               + (f"{len(found)} camera(s) {'exact' if exact else 'WRONG'}" if found else "none estimated")
+               + (f"; not determined (signal ambiguous): {', '.join(unsure)}" if unsure else ""))
     summary["steps"]["sync"] = {"estimated": est, "truth": truth_offsets, "exact": exact, "ok": res["ok"],
                                 "seconds": time.perf_counter() - t0}
 

@@ -430,11 +430,12 @@ def synthesize(output: str | os.PathLike, options: SynthOptions, *, overwrite: b
     workers = min(4, os.cpu_count() or 1) if workers is None else max(1, int(workers))
 
     from calibration.rig import write_rig
-    from capture.jsonfile import write_json
+    from capture.jsonfile import default_mode, write_json
     from capture.take import Take, write_take_json
 
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    os.chmod(tmp, default_mode(directory=True))
     try:
         videos, calib = {}, {}
         if plan.frame_meshes is not None:
