@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from capture.arrays import as_float
 from capture.errors import InputError, ShapeError
 from calibration.rotation import invert_rt, rodrigues_to_matrix, transform_points
 
@@ -86,16 +87,9 @@ def n_intrinsics(model: str) -> int:
     return 4 + check_model(model)
 
 
-def _as_float(a, name: str) -> np.ndarray:
-    try:
-        return np.asarray(a, dtype=np.float64)
-    except (TypeError, ValueError) as e:
-        raise ShapeError(f"{name}: expected a numeric array, got {type(a).__name__} ({e})") from None
-
-
 def _check_intrinsics(intrinsics, model: str) -> np.ndarray:
     n = n_intrinsics(model)
-    k = _as_float(intrinsics, "intrinsics")
+    k = as_float(intrinsics, "intrinsics")
     if k.ndim < 1 or k.shape[-1] != n:
         raise ShapeError(
             f"intrinsics: model {model!r} needs (..., {n}) values (fx, fy, cx, cy"
@@ -267,7 +261,7 @@ def project(points_cam, model: str, intrinsics) -> np.ndarray:
     """
     D = check_model(model)
     k = _check_intrinsics(intrinsics, model)
-    p = _as_float(points_cam, "points_cam")
+    p = as_float(points_cam, "points_cam")
     if p.ndim < 1 or p.shape[-1] != 3:
         raise ShapeError(f"points_cam: expected shape (..., 3), got {p.shape}")
     z = p[..., 2]
@@ -342,7 +336,7 @@ def unproject(pixels, model: str, intrinsics) -> np.ndarray:
     """
     D = check_model(model)
     k = _check_intrinsics(intrinsics, model)
-    q = _as_float(pixels, "pixels")
+    q = as_float(pixels, "pixels")
     if q.ndim < 1 or q.shape[-1] != 2:
         raise ShapeError(f"pixels: expected shape (..., 2), got {q.shape}")
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -415,14 +409,14 @@ class Camera:
             n = n_intrinsics(self.model)
         except InputError as e:
             raise InputError(f"{who}: {e}") from None
-        k = _as_float(self.intrinsics, "intrinsics")
+        k = as_float(self.intrinsics, "intrinsics")
         if k.shape != (n,):
             raise ShapeError(f"{who}: intrinsics for model {self.model!r} must have shape ({n},), got {k.shape}")
         if not np.all(np.isfinite(k)):
             raise InputError(f"{who}: intrinsics contain non-finite values: {k.tolist()}")
         if not (k[0] > 0 and k[1] > 0):
             raise InputError(f"{who}: focal lengths fx, fy must be > 0, got {k[0]}, {k[1]}")
-        rt = _as_float(self.rt_cam_world, "rt_cam_world")
+        rt = as_float(self.rt_cam_world, "rt_cam_world")
         if rt.shape != (6,):
             raise ShapeError(f"{who}: rt_cam_world must have shape (6,), got {rt.shape}")
         if not np.all(np.isfinite(rt)):
@@ -499,7 +493,7 @@ class Camera:
         -------
         points_cam : (..., 3) float64, metres, camera frame
         """
-        p = _as_float(points_world, "points_world")
+        p = as_float(points_world, "points_world")
         if p.ndim < 1 or p.shape[-1] != 3:
             raise ShapeError(f"points_world: expected shape (..., 3), got {p.shape}")
         return transform_points(self.rt_cam_world, p)
@@ -549,7 +543,7 @@ class Camera:
         pixels : (..., 2) float64, pixels
         margin : float, pixels kept clear of the border
         """
-        q = _as_float(pixels, "pixels")
+        q = as_float(pixels, "pixels")
         if q.ndim < 1 or q.shape[-1] != 2:
             raise ShapeError(f"pixels: expected shape (..., 2), got {q.shape}")
         w, h = self.image_size

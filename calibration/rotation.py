@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from capture.arrays import as_last, as_matrix
 from capture.errors import ShapeError
 
 __all__ = [
@@ -31,27 +32,6 @@ __all__ = [
 _SMALL_ANGLE = 1e-4
 
 
-def _as_last(a, n: int, name: str) -> np.ndarray:
-    """Return ``a`` as float64 with last dimension ``n`` or raise ShapeError naming ``name``."""
-    try:
-        arr = np.asarray(a, dtype=np.float64)
-    except (TypeError, ValueError) as e:
-        raise ShapeError(f"{name}: expected a numeric array of shape (..., {n}), got {type(a).__name__} ({e})") from None
-    if arr.ndim < 1 or arr.shape[-1] != n:
-        raise ShapeError(f"{name}: expected shape (..., {n}), got {arr.shape}")
-    return arr
-
-
-def _as_matrix(a, name: str) -> np.ndarray:
-    try:
-        arr = np.asarray(a, dtype=np.float64)
-    except (TypeError, ValueError) as e:
-        raise ShapeError(f"{name}: expected a numeric array of shape (..., 3, 3), got {type(a).__name__} ({e})") from None
-    if arr.ndim < 2 or arr.shape[-2:] != (3, 3):
-        raise ShapeError(f"{name}: expected shape (..., 3, 3), got {arr.shape}")
-    return arr
-
-
 def rodrigues_to_matrix(r) -> np.ndarray:
     """Rotation matrices from Rodrigues vectors.
 
@@ -65,7 +45,7 @@ def rodrigues_to_matrix(r) -> np.ndarray:
     R : (..., 3, 3) float64
         ``R = I + sin(a)/a [r]x + (1 - cos a)/a^2 [r]x^2`` with ``a = |r|`` (equals ``cv2.Rodrigues``).
     """
-    r = _as_last(r, 3, "r")
+    r = as_last(r, 3, "r")
     theta2 = np.sum(r * r, axis=-1)
     theta = np.sqrt(theta2)
     small = theta < _SMALL_ANGLE
@@ -97,7 +77,7 @@ def matrix_to_rodrigues(R) -> np.ndarray:
     r : (..., 3) float64, radians
         Axis times angle with angle in [0, pi].
     """
-    R = _as_matrix(R, "R")
+    R = as_matrix(R, "R")
     # Shepperd's method: pick the largest of 4 candidate quaternion components for stability.
     m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
     tr = m00 + m11 + m22
@@ -156,7 +136,7 @@ def rt_to_R_t(rt) -> tuple[np.ndarray, np.ndarray]:
     R : (..., 3, 3) float64
     t : (..., 3) float64, metres
     """
-    rt = _as_last(rt, 6, "rt")
+    rt = as_last(rt, 6, "rt")
     return rodrigues_to_matrix(rt[..., :3]), rt[..., 3:].copy()
 
 
@@ -218,8 +198,8 @@ def compose_rt(rt_a_b, rt_b_c) -> np.ndarray:
     rt_a_c : (..., 6) float64
         Maps frame c into frame a: ``R_ac = R_ab R_bc``, ``t_ac = R_ab t_bc + t_ab``.
     """
-    R_ab, t_ab = rt_to_R_t(_as_last(rt_a_b, 6, "rt_a_b"))
-    R_bc, t_bc = rt_to_R_t(_as_last(rt_b_c, 6, "rt_b_c"))
+    R_ab, t_ab = rt_to_R_t(as_last(rt_a_b, 6, "rt_a_b"))
+    R_bc, t_bc = rt_to_R_t(as_last(rt_b_c, 6, "rt_b_c"))
     R_ac = R_ab @ R_bc
     t_ac = (R_ab @ t_bc[..., None])[..., 0] + t_ab
     return np.concatenate([matrix_to_rodrigues(R_ac), t_ac], axis=-1)
@@ -238,7 +218,7 @@ def invert_rt(rt_a_b) -> np.ndarray:
     rt_b_a : (..., 6) float64
         ``r_ba = -r_ab``, ``t_ba = -R_ab^T t_ab``.
     """
-    R, t = rt_to_R_t(_as_last(rt_a_b, 6, "rt_a_b"))
+    R, t = rt_to_R_t(as_last(rt_a_b, 6, "rt_a_b"))
     rt_a_b = np.asarray(rt_a_b, dtype=np.float64)
     t_ba = -(np.swapaxes(R, -1, -2) @ t[..., None])[..., 0]
     return np.concatenate([-rt_a_b[..., :3], t_ba], axis=-1)
@@ -259,6 +239,6 @@ def transform_points(rt_a_b, points_b) -> np.ndarray:
     points_a : (..., 3) float64, metres, frame a
         ``R @ p + t``.
     """
-    R, t = rt_to_R_t(_as_last(rt_a_b, 6, "rt_a_b"))
-    p = _as_last(points_b, 3, "points_b")
+    R, t = rt_to_R_t(as_last(rt_a_b, 6, "rt_a_b"))
+    p = as_last(points_b, 3, "points_b")
     return (R @ p[..., None])[..., 0] + t

@@ -383,7 +383,7 @@ def _bust_rest() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     ).reshape(-1, 3)
     verts = np.concatenate([d, [[0, 1, 0]], [[0, -1, 0]]]) * axes + centre
     top, bot = len(d), len(d) + 1
-    faces, uvs = [], []
+    faces = []
     for i in range(n_lat - 2):
         for j in range(n_lon):
             a, b = i * n_lon + j, i * n_lon + (j + 1) % n_lon

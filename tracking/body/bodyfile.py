@@ -99,7 +99,7 @@ def write_body_json(
     """
     if not isinstance(motion, Motion):
         raise InputError(f"write_body_json: expected a Motion, got {type(motion).__name__}")
-    F, J = motion.n_frames, motion.n_joints
+    F = motion.n_frames
     finite = motion.tracked()
     if tracked is None:
         tracked = finite

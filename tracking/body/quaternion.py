@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from capture.arrays import as_last
 from capture.errors import InputError, ShapeError
 
 __all__ = [
@@ -42,16 +43,6 @@ _AXIS = {"X": 0, "Y": 1, "Z": 2}
 # Half-angle sine (of the middle angle's distance to a lock) below which quat_to_euler treats the
 # angles as gimbal-locked.
 _GIMBAL_TOL = 1e-12
-
-
-def _as_last(a, n: int, name: str) -> np.ndarray:
-    try:
-        arr = np.asarray(a, dtype=np.float64)
-    except (TypeError, ValueError) as e:
-        raise ShapeError(f"{name}: expected a numeric array of shape (..., {n}) ({e})") from None
-    if arr.ndim < 1 or arr.shape[-1] != n:
-        raise ShapeError(f"{name}: expected shape (..., {n}), got {arr.shape}")
-    return arr
 
 
 def quat_identity(shape: tuple[int, ...] = ()) -> np.ndarray:
@@ -78,8 +69,8 @@ def quat_mul(a, b) -> np.ndarray:
     -------
     (..., 4) float64, xyzw
     """
-    a = _as_last(a, 4, "a")
-    b = _as_last(b, 4, "b")
+    a = as_last(a, 4, "a")
+    b = as_last(b, 4, "b")
     ax, ay, az, aw = np.moveaxis(a, -1, 0)
     bx, by, bz, bw = np.moveaxis(b, -1, 0)
     return np.stack(
@@ -104,7 +95,7 @@ def quat_conj(q) -> np.ndarray:
     -------
     (..., 4) float64, xyzw
     """
-    q = _as_last(q, 4, "q")
+    q = as_last(q, 4, "q")
     return q * np.array([-1.0, -1.0, -1.0, 1.0])
 
 
@@ -120,7 +111,7 @@ def quat_normalize(q) -> np.ndarray:
     -------
     (..., 4) float64, xyzw, unit norm
     """
-    q = _as_last(q, 4, "q")
+    q = as_last(q, 4, "q")
     n = np.linalg.norm(q, axis=-1, keepdims=True)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(n > 0, q / np.where(n > 0, n, 1.0), np.nan)
@@ -137,7 +128,7 @@ def quat_canonical(q) -> np.ndarray:
     -------
     (..., 4) float64, xyzw; the same rotation
     """
-    q = _as_last(q, 4, "q")
+    q = as_last(q, 4, "q")
     key = q[..., 3].copy()
     for i in (0, 1, 2):
         key = np.where(key == 0, q[..., i], key)
@@ -222,8 +213,8 @@ def quat_rotate(q, v) -> np.ndarray:
     -------
     (..., 3) float64
     """
-    q = _as_last(q, 4, "q")
-    v = _as_last(v, 3, "v")
+    q = as_last(q, 4, "q")
+    v = as_last(v, 3, "v")
     u = q[..., :3]
     w = q[..., 3:4]
     t = 2.0 * np.cross(u, v)
@@ -244,7 +235,7 @@ def quat_from_axis_angle(axis, angle) -> np.ndarray:
     -------
     (..., 4) float64, xyzw
     """
-    axis = _as_last(axis, 3, "axis")
+    axis = as_last(axis, 3, "axis")
     angle = np.asarray(angle, dtype=np.float64)
     n = np.linalg.norm(axis, axis=-1, keepdims=True)
     half = 0.5 * angle[..., None]
@@ -314,7 +305,7 @@ def quat_from_euler(angles_rad, order: str, intrinsic: bool = True) -> np.ndarra
     q : (..., 4) float64, xyzw
     """
     o = check_euler_order(order)
-    a = _as_last(angles_rad, len(o), "angles_rad")
+    a = as_last(angles_rad, len(o), "angles_rad")
     q = _elementary(_AXIS[o[0]], a[..., 0])
     for i in range(1, len(o)):
         e = _elementary(_AXIS[o[i]], a[..., i])

@@ -85,7 +85,6 @@ def test_head_is_a_closed_outward_surface():
     pos[ids] = v
     p = pos[tris] - pos.mean(axis=0)
     vol = np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2])).sum() / 6
-    s = face_identity(1).scale()
     assert vol > 0.002  # m^3; a head is about 4 litres
     assert vol < 0.008
 

@@ -4,7 +4,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from calibration.rig import read_rig
@@ -84,7 +83,7 @@ def _tree_bytes(root: Path) -> dict:
 def test_same_seed_same_bytes_and_take_layout(tmp_path):
     opts = SynthOptions("walk4", seed=3, cameras=2, size=(96, 64), seconds=0.1, fps=30)
     a = synthesize(tmp_path / "a", opts, workers=2)
-    b = synthesize(tmp_path / "b", opts, workers=1)
+    synthesize(tmp_path / "b", opts, workers=1)
     assert a["frames"] == 3
     ta, tb = _tree_bytes(tmp_path / "a"), _tree_bytes(tmp_path / "b")
     assert set(ta) == {"take.json", "videos/cam0.mp4", "videos/cam1.mp4", "truth/rig.json", "truth/body.json"}
