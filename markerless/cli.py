@@ -88,19 +88,60 @@ def cli(ctx: click.Context, verbose: int, quiet: int) -> None:
 # --------------------------------------------------------------------------- calibration
 
 
-@cli.command(context_settings={"ignore_unknown_options": True})
-@click.option("--board", metavar="SPEC", help="chessboard:COLSxROWS:SQUARE or charuco:COLSxROWS:SQUARE:MARKER:DICT[:legacy][:inverted].")
-@click.option("--camera", "cameras", nargs=2, multiple=True, metavar="NAME PATH", help="A camera and its video file or image glob (repeat per camera).")
-@click.option("--take", "take", type=click.Path(), help="Calibrate from TAKE/calib/<camera>.* with the board of TAKE/take.json.")
-@click.option("-o", "--output", type=click.Path(), help="rig.json to write.")
+@cli.command()
+@click.option("--board", metavar="SPEC", help="chessboard:COLSxROWS:SQUARE (inner corners) or charuco:COLSxROWS:SQUARE:MARKER:DICT[:legacy][:inverted] (squares); sizes in metres (or any unit: the rig is then in that unit).")
+@click.option("--camera", "cameras", nargs=2, multiple=True, metavar="NAME PATH", help="A camera and its board video or image glob (quote globs); repeat per camera, the first is the reference.")
+@click.option("--take", "take", type=click.Path(exists=True, file_okay=False), help="Calibrate from TAKE/calib/<camera>.* with the board of TAKE/take.json.")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="rig.json to write (.cameramodel files and an OpenCV YAML go beside it).")
 @click.option("--model", default="opencv8", show_default=True, type=click.Choice(["opencv4", "opencv5", "opencv8", "opencv12", "splined"]), help="Lens model.")
-@click.option("--world-from-board", type=int, metavar="FRAME", help="Put the world frame on the board of this frame (e.g. the floor) instead of camera 0.")
-@click.option("--every", type=int, default=1, show_default=True, help="Use every Nth video frame.")
-@click.option("--report", type=click.Path(), metavar="DIR", help="Write residual, coverage and uncertainty plots here.")
-@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
-def calibrate(**kwargs) -> None:
-    """Calibrate one or more cameras from board images or videos (mrcal joint solve)."""
-    _not_built("calibrate")
+@click.option("--world-from-board", type=click.IntRange(min=0), metavar="FRAME", help="Put the world frame on the board of this frame (e.g. lying on the floor) instead of camera 0.")
+@click.option("--every", type=click.IntRange(min=1), default=1, show_default=True, help="Examine every Nth video frame or image.")
+@click.option("--intrinsics", type=click.Path(exists=True, dir_okay=False), help="Known intrinsics (rig.json or OpenCV YAML) to hold fixed for cameras of the same name.")
+@click.option("--report", type=click.Path(file_okay=False), metavar="DIR", help="Write residual, coverage and uncertainty plots (PNG) here.")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
+def calibrate(board, cameras, take, output, model, world_from_board, every, intrinsics, report, as_json) -> None:
+    """Calibrate one or more cameras from board images or videos.
+
+    Corners are detected with OpenCV, each camera is seeded with cv2.calibrateCamera and all
+    cameras are then solved jointly with mrcal (intrinsics, extrinsics and shared board poses)
+    with outlier rejection. Writes rig.json only when the whole solve succeeds.
+
+    \b
+    Examples:
+      markerless calibrate --board chessboard:9x6:0.025 \\
+          --camera left 'calib/left*.jpg' --camera right 'calib/right*.jpg' -o rig.json
+      markerless calibrate --take TAKE -o rig.json --report report/
+    """
+    from capture.errors import InputError
+
+    if take and cameras:
+        raise InputError("give either --take or --camera NAME PATH ..., not both")
+    if take:
+        from capture.take import Take
+
+        sources = Take.open(take, require_videos=False)
+    elif cameras:
+        names = [n for n, _ in cameras]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise InputError(f"camera name(s) given twice: {', '.join(dup)}")
+        sources = {n: p for n, p in cameras}
+        if not board:
+            raise InputError("--board SPEC is required with --camera (e.g. --board chessboard:9x6:0.025)")
+    else:
+        raise InputError("nothing to calibrate: give --camera NAME PATH (repeat per camera) or --take TAKE")
+    from calibration.calibrate import calibrate as run_calibration
+
+    summary = run_calibration(board, sources, output, model=model, world_from_board=world_from_board, every=every,
+                              report_dir=report, progress=not as_json and sys.stderr.isatty(), intrinsics=intrinsics)
+    if as_json:
+        _print_result(summary, True)
+    else:
+        for cam in summary.get("cameras", []):
+            click.echo(f"{cam.get('name')}: rms {cam.get('rms_px', float('nan')):.3f} px per corner "
+                       f"({cam.get('rms_px_per_axis', float('nan')):.3f} px per axis, mrcal's figure) over {cam.get('points')} points, "
+                       f"{cam.get('outliers')} outliers, {cam.get('views')} views")
+        click.echo(f"wrote {output}")
 
 
 # --------------------------------------------------------------------------- capture
@@ -173,11 +214,45 @@ def track_body(args) -> None:
 # --------------------------------------------------------------------------- output
 
 
-@cli.command(context_settings={"ignore_unknown_options": True})
-@click.argument("args", nargs=-1, type=click.UNPROCESSED)
-def retarget(args) -> None:
-    """Put body.json / a BVH and face.json onto a glTF character: --body B --face F --target C.glb -o out.glb."""
-    _not_built("retarget")
+@cli.command()
+@click.option("--body", required=True, type=click.Path(exists=True, dir_okay=False), help="body.json (ours) or a BVH file.")
+@click.option("--face", type=click.Path(exists=True, dir_okay=False), help="face.json: animation units become morph-target weights.")
+@click.option("--target", type=click.Path(exists=True, dir_okay=False), help="Character .glb/.gltf with a skin (default: our own body + Candide face).")
+@click.option("--map", "map_path", type=click.Path(exists=True, dir_okay=False), help="Joint map JSON overriding the automatic matching (see --print-map).")
+@click.option("-o", "--output", type=click.Path(dir_okay=False), help="The .glb to write.")
+@click.option("--bvh", type=click.Path(dir_okay=False), help="Also write the retargeted motion as BVH.")
+@click.option("--fps", type=float, help="Resample to this frame rate.")
+@click.option("--interpolation", type=click.Choice(["LINEAR", "CUBICSPLINE"]), default="LINEAR", show_default=True, help="glTF sampler interpolation.")
+@click.option("--no-reduce", is_flag=True, help="Keep every frame's key (no keyframe reduction).")
+@click.option("--no-contacts", is_flag=True, help="Do not lock foot contacts with IK.")
+@click.option("--print-map", is_flag=True, help="Print the joint map (a valid --map file) and what was not matched.")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+def retarget(body, face, target, map_path, output, bvh, fps, interpolation, no_reduce, no_contacts, print_map, as_json) -> None:
+    """Put a body motion (and face curves) onto a glTF character and write a .glb.
+
+    Joints are matched by name (our skeleton, CMU, Character Creator CC_Base_*, Mixamo,
+    CesiumMan, ...) and by topology; rest poses are aligned in world space, root motion is
+    scaled by leg length, foot contacts are kept by IK and keys are reduced within
+    0.1 degree / 0.1 mm / 0.001 weight. Nothing is written when something cannot be mapped.
+    """
+    from capture.errors import InputError
+    from markerless.retarget_app import run as run_retarget
+
+    if output is None and not print_map:
+        raise InputError("give -o OUT.glb (or --print-map to only show the joint map)")
+    summary = run_retarget(body, face=face, target=target, map_path=map_path, output=output, bvh=bvh, fps=fps,
+                           print_map=print_map, interpolation=interpolation, reduce=not no_reduce,
+                           contacts=not no_contacts)
+    if as_json:
+        _print_result(summary, True)
+        return
+    if print_map:
+        click.echo(json.dumps(summary.get("map"), indent=1))
+    for w in summary.get("warnings", []):
+        click.echo(f"warning: {w}", err=True)
+    if output:
+        keys = summary.get("keys", {})
+        click.echo(f"wrote {output}" + (f" ({keys.get('keys')} keys, {100 * keys.get('key_ratio', 0):.1f}% kept)" if keys else ""))
 
 
 @cli.command(context_settings={"ignore_unknown_options": True})

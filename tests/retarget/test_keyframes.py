@@ -1,0 +1,102 @@
+"""Keyframe reduction: every original frame within the bound, few keys where the curve allows."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from capture.errors import InputError
+from retarget.keyframes import ReductionBounds, channel_error, evaluate, hemisphere_continuous, reduce_channel
+from tracking.body import quaternion as qn
+
+
+def _curve(kind, seed, F, noise):
+    rng = np.random.default_rng(seed)
+    t = np.arange(F) / 60.0
+    freq = rng.uniform(0.2, 3.0, 3)
+    amp = rng.uniform(0.05, 1.0, 3)
+    base = amp * np.sin(np.outer(t, freq) * 2 * np.pi + rng.uniform(0, 6, 3)) + rng.normal(0, noise, (F, 3))
+    if kind == "rotation":
+        q = qn.quat_from_euler(base, "ZYX")
+        q[rng.random(F) < 0.3] *= -1  # random signs: same rotations
+        return t, q
+    if kind == "translation":
+        return t, 0.2 * base
+    return t, np.clip(base, 0, 1)  # weights
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.sampled_from(["rotation", "translation", "weights"]), st.sampled_from(["LINEAR", "CUBICSPLINE"]),
+       st.integers(0, 10**6), st.integers(2, 400), st.sampled_from([0.0, 1e-4, 3e-3]))
+def test_every_frame_within_the_bound(kind, interp, seed, F, noise):
+    t, v = _curve(kind, seed, F, noise)
+    tol = ReductionBounds().tolerance(kind)
+    r = reduce_channel(t, v, kind, tol, interpolation=interp)
+    err = channel_error(kind, evaluate(r, kind, t.astype(np.float32)), v)
+    assert err.max() <= tol * (1 + 1e-9) + 1e-12
+    assert r.kept[0] == 0 and r.kept[-1] == F - 1 and np.all(np.diff(r.kept) > 0)
+    assert np.all(np.diff(r.times) > 0) and r.times.dtype == np.float32 and r.values.dtype == np.float32
+    assert r.max_error == pytest.approx(err.max(), rel=1e-4, abs=1e-9)
+    if kind == "rotation":
+        vals = r.values[:, 1] if interp == "CUBICSPLINE" else r.values
+        assert np.abs(np.linalg.norm(vals, axis=1) - 1).max() < 1e-6
+        assert np.all(np.sum(vals[1:] * vals[:-1], axis=1) >= 0)  # one hemisphere
+    if interp == "CUBICSPLINE":
+        assert r.values.shape == (r.n_keys, 3, v.shape[1]) and np.all(r.values[0, 0] == 0) and np.all(r.values[-1, 2] == 0)
+
+
+def test_piecewise_linear_curves_keep_their_corners():
+    t = np.arange(301) / 30.0
+    knots = [0, 40, 120, 200, 300]
+    vals = np.array([[0, 0, 0], [1, 0, 0], [1, 2, 0], [0, 2, 1], [0, 0, 0]], float)
+    v = np.stack([np.interp(np.arange(301), knots, vals[:, k]) for k in range(3)], 1)
+    r = reduce_channel(t, v, "translation", 1e-6)
+    assert r.kept.tolist() == knots
+    # a rotation at constant angular speed needs its two end keys only
+    q = qn.quat_from_axis_angle([0, 0, 1], np.linspace(0, 2.5, 200))
+    assert reduce_channel(np.arange(200) / 60, q, "rotation", np.deg2rad(0.1)).n_keys == 2
+    # a constant channel keeps first and last
+    assert reduce_channel(t, np.ones((301, 2)), "weights", 1e-3).kept.tolist() == [0, 300]
+
+
+def test_hemisphere_and_input_checks():
+    q = qn.quat_from_axis_angle([0, 1, 0], np.linspace(0, 6, 50))  # passes through w < 0
+    h = hemisphere_continuous(q * np.where(np.arange(50) % 3 == 0, -1, 1)[:, None])
+    assert np.all(np.sum(h[1:] * h[:-1], axis=1) > 0)
+    assert np.allclose(np.abs(np.sum(h * q, axis=1)), 1)
+    with pytest.raises(InputError, match="strictly increasing"):
+        reduce_channel(np.array([0.0, 1.0, 1.0]), np.zeros((3, 3)), "translation", 1e-4)
+    with pytest.raises(InputError, match="finite"):
+        reduce_channel(np.arange(3.0), np.array([[0.0], [np.nan], [1.0]]), "weights", 1e-3)
+    with pytest.raises(InputError, match="kind"):
+        reduce_channel(np.arange(3.0), np.zeros((3, 3)), "color", 1e-3)
+
+
+def test_reduction_on_the_cmu_files(data_real):
+    """Reduction on real mocap at the default bounds: every frame of every channel within the bound.
+
+    The CMU data jitters by 0.1-0.5 degree from frame to frame (more than the 0.1 degree bound), so
+    its moving joints keep most keys; the ratio over the whole file (142 joints, fingers and face
+    bones mostly still) is printed and checked to stay below a half.
+    """
+    from retarget.bvh import read_bvh
+
+    tol = np.deg2rad(0.1)
+    for name in ("cmu_iclone_002_01.bvh", "cmu_iclone_002_03.bvh", "cmu_iclone_002_04.bvh"):
+        p = data_real / "motion" / name
+        if not p.is_file():
+            pytest.skip(f"{p} missing")
+        m = read_bvh(p)
+        t = m.times_s()
+        kept = total = 0
+        for j in range(m.n_joints):
+            if m.skeleton.end_sites[j]:
+                continue
+            r = reduce_channel(t, m.rotations_xyzw[:, j], "rotation", tol)
+            assert channel_error("rotation", evaluate(r, "rotation", t.astype(np.float32)), m.rotations_xyzw[:, j]).max() <= tol * (1 + 1e-9)
+            kept += r.n_keys
+            total += m.n_frames
+        print(f"{name}: {kept}/{total} rotation keys kept ({kept / total:.1%})")
+        assert kept / total < 0.5
