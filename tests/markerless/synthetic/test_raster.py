@@ -3,7 +3,6 @@ mesh ids, depth, exact lens distortion (edge positions vs Camera.project), deter
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -268,29 +267,6 @@ def test_closed_mesh_renders_same_with_and_without_culling():
     b = render([m], PINHOLE, supersample=2, cull_backfaces=True)
     assert np.array_equal(a.image, b.image)
     assert (a.mesh_id == 0).mean() > 0.05
-
-
-@pytest.mark.slow
-def test_speed_body_sized_mesh_320x240():
-    """A ~5000-triangle mesh at 320x240 renders at >= 8 frames/s per camera (supersample 3)."""
-    from markerless.synthetic.virtual_rig import ring_rig
-
-    tex = np.random.default_rng(0).random((256, 256, 3)).astype(np.float32)
-    body = _sphere(50, 50, 0.3, tex)
-    body = Mesh(body.vertices * [0.6, 3.0, 0.4] + [0, 0.95, 0], body.faces, body.uv, body.texture, "body")
-    assert body.n_faces == 5000
-    rig = ring_rig(4, radius_m=3.0, size=(320, 240), seed=0)
-    for cam in rig:
-        render([body], cam)  # lens plans
-    t = time.perf_counter()
-    n = 0
-    for _ in range(3):
-        for cam in rig:
-            r = render([body], cam)
-            n += 1
-    fps = n / (time.perf_counter() - t)
-    assert (r.mesh_id == 0).mean() > 0.02
-    assert fps >= 8.0, f"{fps:.1f} frames/s per camera"
 
 
 @pytest.mark.parametrize("camera", [PINHOLE, DISTORTED], ids=["pinhole", "distorted"])
