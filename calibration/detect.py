@@ -5,8 +5,10 @@ it fails, with the classic ``cv2.findChessboardCorners``; either way the corners
 by ``cv2.cornerSubPix`` with a window of 0.4 times the smallest corner spacing (at most 11 px).
 On OpenCV's stereo samples this lowers mrcal's OPENCV8 residual (per axis) from 0.144 px (SB
 alone) to 0.131 px. ChArUco boards are found with ``cv2.aruco.CharucoDetector`` and may be
-partly visible; an ``inverted`` (white on black)
-print is inverted (``255 - g``) before detection.
+partly visible; an ``inverted`` (white on black) print is inverted (``255 - g``) before
+detection. ChArUco corners are then re-refined by ``cv2.cornerSubPix`` with a half-window of
+0.13 times the median corner spacing (4 to 11 px): OpenCV's own refinement leaves a tail of
+corners 1-3 px off on small or tilted boards (rendered 640x480 ring takes: RMS 0.44 -> 0.20 px).
 
 Every detection is returned as an ``(N, 2)`` float64 array of pixel positions in the order of
 :meth:`calibration.board.BoardSpec.object_points` (chessboard row-major order, ChArUco corner id),
@@ -30,6 +32,7 @@ index means the same instant in every camera.
 from __future__ import annotations
 
 import glob as globlib
+import math
 import os
 import re
 from collections.abc import Callable, Iterable, Iterator
@@ -270,6 +273,40 @@ def _detect_charuco(grey: np.ndarray, board: BoardSpec) -> np.ndarray | None:
     ids = ids.reshape(-1)
     ok = (ids >= 0) & (ids < board.n_corners)
     out[ids[ok]] = corners.reshape(-1, 2)[ok].astype(np.float64)
+    return _refine_charuco(img, out, board)
+
+
+def _charuco_grid_spacing(corners: np.ndarray, board: BoardSpec) -> float:
+    """Median distance (px) between detected corners next to each other on the board; NaN if none."""
+    C, R = board.pattern_size
+    g = corners.reshape(R, C, 2)
+    d = np.concatenate([np.linalg.norm(np.diff(g, axis=1), axis=-1).ravel(), np.linalg.norm(np.diff(g, axis=0), axis=-1).ravel()])
+    d = d[np.isfinite(d)]
+    return float(np.median(d)) if d.size else math.nan
+
+
+def _refine_charuco(grey: np.ndarray, corners: np.ndarray, board: BoardSpec) -> np.ndarray:
+    """Re-refine ChArUco corners with a window scaled to the board's square size in the image.
+
+    OpenCV's ChArUco refinement leaves a tail of corners 1-3 px off on small or tilted
+    boards (synthetic 640x480 ring takes: RMS 0.44 px, 5 % over 1 px); a ``cornerSubPix``
+    half-window of 0.13 of the median corner spacing (at least 4 px) brings that to RMS 0.2 px,
+    0.2 % over 1 px.
+    Corners that move more than half the window are dropped (NaN).
+    """
+    m = np.isfinite(corners[:, 0])
+    if not np.any(m):
+        return corners
+    spacing = _charuco_grid_spacing(corners, board)
+    if not math.isfinite(spacing):
+        return corners
+    half = int(np.clip(round(0.13 * spacing), 4, 11))
+    pts = np.ascontiguousarray(corners[m].astype(np.float32).reshape(-1, 1, 2))
+    ref = cv2.cornerSubPix(grey, pts.copy(), (half, half), (-1, -1), _SUBPIX_CRITERIA).reshape(-1, 2).astype(np.float64)
+    moved = np.linalg.norm(ref - corners[m], axis=1) > 0.5 * half
+    ref[moved] = np.nan
+    out = corners.copy()
+    out[m] = ref
     return out
 
 

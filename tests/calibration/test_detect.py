@@ -168,3 +168,26 @@ def test_never_seen_board_is_an_error_naming_the_camera(tmp_path):
     res = detect_images("side", str(tmp_path / "x.png"), board)
     with pytest.raises(CalibrationError, match="camera 'side'.*:inverted"):
         check_seen([res], board)
+
+
+def test_small_tilted_charuco_corners_are_re_refined():
+    """A ChArUco board far away and tilted by ~45 degrees (squares of 10-20 px): OpenCV's own
+    ChArUco refinement leaves corners 1-2.5 px off (RMS 0.65 px on these views); the re-refinement
+    with a window scaled to the square size brings the RMS near 0.2 px."""
+    board = parse_board_spec("charuco:8x6:0.12:0.09:DICT_4X4_50")
+    rng = np.random.default_rng(3)
+    errs = []
+    for _ in range(12):
+        r = rng.normal(size=3)
+        r[:2] *= 0.8 / np.linalg.norm(r[:2])
+        r[2] = rng.uniform(-0.4, 0.4)
+        rt = _pose(board, r, dist=rng.uniform(2.6, 3.4), shift=rng.uniform(-0.3, 0.3, 2))
+        img = render_board(board, CAM, rt, px_per_square=48).astype(float)
+        img = np.clip(img + rng.normal(0, 1.0, img.shape), 0, 255).astype(np.uint8)
+        c = detect_corners(img, board)
+        assert c is not None
+        m = np.isfinite(c[:, 0])
+        errs.append(np.linalg.norm(c[m] - _truth(board, rt)[m], axis=1))
+    e = np.concatenate(errs)
+    assert e.size > 300
+    assert np.sqrt(np.mean(e**2)) < 0.3 and e.max() < 1.5, (np.sqrt(np.mean(e**2)), e.max())

@@ -104,9 +104,12 @@ def test_caliscope_four_cameras_self_calibrated(caliscope, tmp_path, capsys):
     # are weakly determined from these videos alone (caliscope took its intrinsics from separate
     # recordings) and the relative rotations follow them: a principal point 40 px off turns a
     # camera by 3 degrees. With caliscope's intrinsics held the agreement is within 5 cm and
-    # 3 degrees (next test); self-calibrated it is within 6 cm and 6 degrees.
+    # 3 degrees (next test). Self-calibrated (ChArUco corners re-refined, calibration.detect) the
+    # rotations agree within 3 degrees (2.5, 0.7, 1.9) but cam_1's position is 5.7 cm off
+    # (2.6 and 1.0 cm for the others); lens model (opencv4/5/8), view selection, warp and
+    # regularisation move these by about +-0.5 degree and +-0.5 cm, none below 5 cm for cam_1.
     assert all(dc < 0.06 for _, dc in diffs), diffs
-    assert all(dr < 6.0 for dr, _ in diffs), diffs
+    assert all(dr < 3.0 for dr, _ in diffs), diffs
 
 
 def test_caliscope_extrinsics_with_its_intrinsics(caliscope, tmp_path, capsys):
