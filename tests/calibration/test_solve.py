@@ -53,9 +53,9 @@ def test_stereo_round_trip_meets_the_issue_tolerances():
     assert e[:, 0].max() < 1e-3, e
     assert e[:, 1].max() < 0.5, e
     assert e[1, 2] < 0.02 and e[1, 3] < 0.5, e
-    for st in sol.per_camera:  # residuals match the noise (0.2 px per axis)
-        assert 0.17 < st["rms_px_per_axis"] < 0.23
-        assert st["outliers"] < 0.01 * (st["points"] + st["outliers"])
+    for cs in sol.per_camera:  # residuals match the noise (0.2 px per axis)
+        assert 0.17 < cs["rms_px_per_axis"] < 0.23
+        assert cs["outliers"] < 0.01 * (cs["points"] + cs["outliers"])
 
 
 def test_ring_of_four_cameras_chained_through_neighbours():

@@ -125,7 +125,6 @@ def walk():
 @pytest.fixture(scope="session")
 def bare_default_character():
     """The default skeleton as a glTF character with one small skinned box per bone (no markerless import)."""
-    from retarget.character import MeshData
     from retarget.gltf_write import build_character
     from tracking.body.skeleton import default_skeleton
 

@@ -173,7 +173,6 @@ def test_constant_channels_are_not_written(bare_default_character, tmp_path, ass
 
 
 def test_bad_motion_leaves_no_file(bare_default_character, walk, tmp_path, characters):
-    sk = walk.skeleton
     rot = walk.rotations_xyzw.copy()
     rot[5] = np.nan
     bad = walk.replace(rotations_xyzw=rot)
