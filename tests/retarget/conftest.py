@@ -23,20 +23,22 @@ v.validateBytes(new Uint8Array(fs.readFileSync(f)), {maxIssues: 0, writeTimestam
 """
 
 
-def _node() -> str:
+@pytest.fixture(scope="session")
+def node_exe(skip_or_fail) -> str:
+    """The Node.js executable, with the validator and three.js installed (skipped if not; fails in CI)."""
     node = shutil.which("node")
     if node is None:
-        pytest.skip("Node.js not found: the glTF checks run the Khronos validator and three.js with Node (make validator)")
+        skip_or_fail("Node.js not found: the glTF checks run the Khronos validator and three.js with Node (make validator)")
     for pkg in ("gltf-validator", "three"):
         if not (REPO / "node_modules" / pkg).is_dir():
-            pytest.skip(f"node_modules/{pkg} missing: run `npm ci` (make validator) in {REPO}")
+            skip_or_fail(f"node_modules/{pkg} missing: run `npm ci` (make validator) in {REPO}")
     return node
 
 
 @pytest.fixture(scope="session")
-def gltf_validate():
+def gltf_validate(node_exe):
     """``gltf_validate(path) -> report dict`` from the Khronos glTF-Validator (every issue listed)."""
-    node = _node()
+    node = node_exe
 
     def run(path) -> dict:
         p = subprocess.run([node, "-e", _VALIDATE_JS, str(Path(path).resolve())], cwd=REPO, capture_output=True,
@@ -61,11 +63,11 @@ def assert_valid(gltf_validate):
 
 
 @pytest.fixture(scope="session")
-def three_load():
+def three_load(node_exe):
     """``three_load(path, times=()) -> dict``: three.js GLTFLoader + AnimationMixer in Node
     (tests/retarget/three_load.mjs): clips, tracks, bone names, morph dictionaries and, at each
     time, bone world positions and morph influences."""
-    node = _node()
+    node = node_exe
     script = Path(__file__).with_name("three_load.mjs")
 
     def run(path, times=()) -> dict:
@@ -78,20 +80,20 @@ def three_load():
 
 
 @pytest.fixture(scope="session")
-def characters(data_real) -> Path:
+def characters(data_real, skip_or_fail) -> Path:
     d = data_real / "characters"
     if not (d / "CesiumMan.glb").is_file():
-        pytest.skip(f"no characters in {d}")
+        skip_or_fail(f"no characters in {d}")
     return d
 
 
 @pytest.fixture(scope="session")
-def cmu_walk(data_real):
+def cmu_walk(data_real, skip_or_fail):
     from retarget.bvh import read_bvh
 
     p = data_real / "motion" / "cmu_iclone_002_01.bvh"
     if not p.is_file():
-        pytest.skip(f"{p} missing")
+        skip_or_fail(f"{p} missing")
     return read_bvh(p)
 
 
