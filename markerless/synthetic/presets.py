@@ -83,13 +83,19 @@ class _Preset:
     performance: str | None = None  # "walk", "bvh", "face", "full"
     rig: str = "ring"  # "ring", "stereo", "mono"
     fixed_cameras: int | None = None
+    # "ring-pairs": the board poses are drawn for each pair of cameras next to each other on the
+    # ring in turn (so every camera shares board frames with both its neighbours and the camera
+    # graph is one ring); None: drawn for the whole rig at once
+    board_groups: str | None = None
+    board_kwargs: tuple[tuple[str, Any], ...] = ()  # extra board_poses keyword arguments
 
 
 PRESETS: dict[str, _Preset] = {
     "calib-stereo": _Preset("board videos for a stereo pair (chessboard, distortion on)", 2, (640, 480), 0.0, 10.0, 1.0,
                             board="chessboard:9x6:0.04", calib_frames=40, rig="stereo", fixed_cameras=2),
     "calib-ring4": _Preset("board videos for 4 cameras around a volume (ChArUco)", 4, (640, 480), 0.0, 10.0, 1.0,
-                           board="charuco:8x6:0.12:0.09:DICT_4X4_50", calib_frames=40, rig="ring"),
+                           board="charuco:8x6:0.12:0.09:DICT_4X4_50", calib_frames=40, rig="ring",
+                           board_groups="ring-pairs"),
     "face-mono": _Preset("one camera, a head 0.5-1 m away turning and making expressions", 1, (320, 240), 3.0, 30.0,
                          1.0, performance="face", rig="mono", fixed_cameras=1),
     "face-stereo": _Preset("a stereo pair watching a head 0.5-1 m away", 2, (320, 240), 3.0, 30.0, 1.0,
@@ -98,7 +104,8 @@ PRESETS: dict[str, _Preset] = {
     "bvh4": _Preset("the body driven by a BVH file (--motion) in a 4-camera ring", 4, (320, 240), 2.0, 30.0, 1.0,
                     performance="bvh"),
     "full": _Preset("board videos + a walking body with a Candide face, 4-camera ring", 4, (320, 240), 2.0, 30.0, 1.0,
-                    board="charuco:8x6:0.12:0.09:DICT_4X4_50", calib_frames=30, performance="full"),
+                    board="charuco:8x6:0.12:0.09:DICT_4X4_50", calib_frames=40, performance="full",
+                    board_groups="ring-pairs"),
 }
 
 
@@ -203,6 +210,34 @@ def _make_rig(p: _Preset, o: SynthOptions):
     return ring_rig(o.cameras, radius_m=3.0, height_m=1.6, size=o.size, seed=o.seed)
 
 
+def _board_plan(rig, p: _Preset, o: SynthOptions):
+    """Board pose per calibration frame, (calib_frames, 6) float64, rt_world_board (metres).
+
+    ``board_groups="ring-pairs"`` (rings of 3 or more cameras): the frames go round-robin to the
+    pairs of ring neighbours (camera k and k+1, the ring rig's cameras being in order around the
+    ring), each pair's poses drawn by ``board_poses`` for that pair alone. Drawn for the whole
+    rig, cameras 90 degrees apart (a 4-camera ring) each pick only one neighbour to share
+    frames with, which splits the ring into two unconnected pairs.
+    """
+    import numpy as np
+
+    from calibration.rig import Rig
+    from markerless.synthetic.boards import board_poses
+
+    kw = dict(p.board_kwargs)
+    n_cam = len(rig)
+    if p.board_groups != "ring-pairs" or n_cam < 3:
+        return board_poses(rig, p.board, o.calib_frames, o.seed, **kw)
+    counts = [len(range(k, o.calib_frames, n_cam)) for k in range(n_cam)]
+    out = np.zeros((o.calib_frames, 6))
+    for k in range(n_cam):
+        if counts[k] == 0:
+            continue
+        pair = Rig((rig.cameras[k], rig.cameras[(k + 1) % n_cam]))
+        out[k::n_cam] = board_poses(pair, p.board, counts[k], o.seed * 64 + k, **kw)
+    return out
+
+
 def _body_motion(p: _Preset, o: SynthOptions, n: int):
     from tracking.body.skeleton import default_skeleton
 
@@ -231,10 +266,8 @@ def _plan(p: _Preset, o: SynthOptions) -> _Plan:
     n = max(1, round(o.seconds * o.fps)) if p.performance else 0
     plan = _Plan(rig=rig, fps=o.fps, n_frames=n, frame_meshes=None)
     if p.board:
-        from markerless.synthetic.boards import board_poses
-
         plan.board = p.board
-        plan.board_poses = board_poses(rig, p.board, o.calib_frames, o.seed)
+        plan.board_poses = _board_plan(rig, p, o)
     if p.performance in ("walk", "bvh", "full"):
         from markerless.synthetic.body import body_model, face_track_on_body, posed_body_meshes
         from markerless.synthetic.face import au_curves
