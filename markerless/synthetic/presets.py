@@ -193,6 +193,7 @@ class _Plan:
     board: str | None = None
     board_poses: Any = None
     info: dict = field(default_factory=dict)
+    cull_backfaces: bool = False  # safe (same pixels, ~10 % faster) for closed, outward-wound scenes
 
 
 def _make_rig(p: _Preset, o: SynthOptions):
@@ -292,6 +293,7 @@ def _plan(p: _Preset, o: SynthOptions) -> _Plan:
             return scene + parts, light
 
         plan.frame_meshes = frame_meshes
+        plan.cull_backfaces = not with_face  # the Candide mesh has folded (inward) eye-socket triangles
         plan.truth["body.json"] = lambda path: write_body_json(path, motion)
         if with_face:
             from tracking.face.facefile import write_face_json
@@ -345,7 +347,7 @@ def _render_frame(f: int) -> list:
     meshes, kwargs = plan.frame_meshes(f)
     out = []
     for ci, cam in enumerate(plan.rig.cameras):
-        img = render(meshes, cam, supersample=2, **kwargs).image
+        img = render(meshes, cam, supersample=2, cull_backfaces=plan.cull_backfaces, **kwargs).image
         if _WORKER_NOISE > 0:
             img = add_sensor_noise(img, _WORKER_NOISE, np.random.default_rng([_WORKER_SEED, 7, f, ci]))
         out.append(img)
