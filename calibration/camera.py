@@ -36,9 +36,10 @@ from typing import Any
 
 import numpy as np
 
-from capture.arrays import as_float
-from capture.errors import InputError, ShapeError
 from calibration.rotation import invert_rt, rodrigues_to_matrix, transform_points
+from capture.arrays import as_float
+from capture.arrays import readonly as _readonly
+from capture.errors import InputError, ShapeError
 
 __all__ = [
     "LENS_MODELS",
@@ -355,11 +356,6 @@ def unproject(pixels, model: str, intrinsics) -> np.ndarray:
     bad = ~(np.isfinite(x) & np.isfinite(y))
     return np.where(bad[..., None], np.nan, np.stack([x, y, np.ones_like(x)], axis=-1))
 
-
-def _readonly(a: np.ndarray) -> np.ndarray:
-    a = np.array(a, dtype=np.float64, copy=True)
-    a.setflags(write=False)
-    return a
 
 
 @dataclass(frozen=True, eq=False)

@@ -10,7 +10,7 @@ import numpy as np
 
 from capture.errors import ShapeError
 
-__all__ = ["as_float", "as_last", "as_matrix"]
+__all__ = ["as_float", "as_last", "as_matrix", "readonly"]
 
 
 def as_float(a, name: str) -> np.ndarray:
@@ -43,3 +43,10 @@ def as_matrix(a, name: str, rows: int = 3, cols: int = 3) -> np.ndarray:
     if arr.ndim < 2 or arr.shape[-2:] != (rows, cols):
         raise ShapeError(f"{name}: expected shape (..., {rows}, {cols}), got {arr.shape}")
     return arr
+
+
+def readonly(a, dtype=np.float64) -> np.ndarray:
+    """A read-only copy of ``a`` as ``dtype`` (what the frozen core types store)."""
+    out = np.array(a, dtype=dtype, copy=True)
+    out.setflags(write=False)
+    return out

@@ -27,17 +27,13 @@ from typing import Any
 
 import numpy as np
 
+from capture.arrays import readonly as _ro
 from capture.errors import InputError, ShapeError
 from tracking.body.motion import Motion
 from tracking.body.skeleton import Skeleton
 
 __all__ = ["Character", "MorphSet", "MeshData"]
 
-
-def _ro(a, dtype=np.float64) -> np.ndarray:
-    a = np.array(a, dtype=dtype, copy=True)
-    a.setflags(write=False)
-    return a
 
 
 @dataclass(frozen=True)

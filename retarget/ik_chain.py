@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from capture.arrays import readonly as _readonly
 from capture.errors import InputError, ShapeError
 from tracking.body import quaternion as qn
 from tracking.body.kinematics import forward_kinematics
@@ -35,11 +36,6 @@ from tracking.body.skeleton import Skeleton
 
 __all__ = ["Chain", "IKResult", "chain_jacobian", "apply_world_rotations", "chain_from_skeleton"]
 
-
-def _readonly(a) -> np.ndarray:
-    a = np.array(a, dtype=np.float64, copy=True)
-    a.setflags(write=False)
-    return a
 
 
 # -- small rotation helpers (3x3 matrices) -------------------------------------------------------

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from capture.arrays import readonly as _readonly
 from capture.errors import InputError, ShapeError
 from retarget.ik_chain import chain_from_skeleton
 from tracking.body import quaternion as qn
@@ -46,11 +47,6 @@ __all__ = ["ClipIKResult", "contact_runs", "solve_clip", "solve_clip_limb"]
 _POINT_PULL = 1e-3  # 1 / m^2: weight holding free contact points near their start (removes a degeneracy)
 _SERIES_T2 = 1e-4  # below this squared angle exp() uses its Taylor series (smooth derivatives at 0)
 
-
-def _readonly(a) -> np.ndarray:
-    a = np.array(a, dtype=np.float64, copy=True)
-    a.setflags(write=False)
-    return a
 
 
 @dataclass(frozen=True, eq=False)

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from capture.arrays import readonly as _readonly
 from capture.errors import InputError, ShapeError
 from tracking.body.skeleton import Skeleton
 
@@ -28,11 +29,6 @@ __all__ = ["Motion"]
 # kept bit for bit (so file round trips stay exact).
 _UNIT_TOL = 1e-12
 
-
-def _readonly(a: np.ndarray) -> np.ndarray:
-    a = np.array(a, dtype=np.float64, copy=True)
-    a.setflags(write=False)
-    return a
 
 
 @dataclass(frozen=True, eq=False)

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from capture.arrays import readonly as _readonly
 from capture.errors import InputError, ShapeError
 
 __all__ = ["Skeleton", "default_skeleton", "DEFAULT_JOINTS", "BVH_CHANNELS"]
@@ -40,11 +41,6 @@ DEFAULT_JOINTS: tuple[str, ...] = (
 #: The six BVH channel names, in their canonical spelling.
 BVH_CHANNELS: tuple[str, ...] = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
 
-
-def _readonly(a: np.ndarray) -> np.ndarray:
-    a = np.array(a, dtype=np.float64, copy=True)
-    a.setflags(write=False)
-    return a
 
 
 @dataclass(frozen=True, eq=False)

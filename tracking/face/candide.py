@@ -74,6 +74,7 @@ from pathlib import Path
 
 import numpy as np
 
+from capture.arrays import readonly as _readonly
 from capture.errors import FileFormatError, InputError, ShapeError
 from tracking.face.facefile import (  # face.json lives there; re-exported here
     DEFAULT_EYE_CORNER_DISTANCE_M,
@@ -161,11 +162,6 @@ _DEFINED_UNITS = {
     "inner_brow_raiser": ("inner brow raiser (AU1, defined by markerless from FAPs 31-34)", _mirror(_INNER_BROW_LEFT)),
 }
 
-
-def _readonly(a: np.ndarray, dtype=None) -> np.ndarray:
-    a = np.array(a, dtype=dtype, copy=True)
-    a.setflags(write=False)
-    return a
 
 
 @dataclass(frozen=True)
