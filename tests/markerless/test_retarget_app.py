@@ -24,7 +24,8 @@ from tracking.face.candide import TRACKED_AUS, FaceTrack, write_face_json
 _spec = importlib.util.spec_from_file_location("retarget_test_tools", Path(__file__).parents[1] / "retarget" / "conftest.py")
 _tools = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(_tools)
-gltf_validate, assert_valid, three_load, characters = _tools.gltf_validate, _tools.assert_valid, _tools.three_load, _tools.characters
+node_exe, gltf_validate, assert_valid, three_load, characters = (
+    _tools.node_exe, _tools.gltf_validate, _tools.assert_valid, _tools.three_load, _tools.characters)
 
 
 @pytest.fixture(scope="module")
