@@ -21,8 +21,6 @@ log = logging.getLogger("markerless")
 #: Which issue builds each command that does not exist yet.
 _PLANNED = {
     "calibrate": "calibration (issue 4)",
-    "detect faces": "eigenfaces (issue 5)",
-    "train-eigenfaces": "eigenfaces (issue 5)",
     "track face": "the face tracker",
     "track body": "the body tracker",
     "retarget": "retargeting and glTF (issue 6)",
@@ -177,19 +175,86 @@ def detect() -> None:
     """Detectors that run on images or videos."""
 
 
-@detect.command("faces", context_settings={"ignore_unknown_options": True})
-@click.argument("sources", nargs=-1, type=click.UNPROCESSED)
-@click.option("--json", "as_json", is_flag=True, help="Print detections as JSON.")
-def detect_faces(sources, as_json) -> None:
-    """Find faces with the eigenface detector (distance from face space) in images or videos."""
-    _not_built("detect faces")
+@detect.command("faces", context_settings=CONTEXT)
+@click.argument("sources", nargs=-1, required=True, type=click.Path(dir_okay=False, path_type=str))
+@click.option("--json", "as_json", is_flag=True,
+              help='Print [{"source", "frame", "detections": [{"box": [x, y, w, h], "score"}]}], best first.')
+@click.option("--model", "model_path", type=click.Path(dir_okay=False, path_type=str),
+              help="An eigenface model .npz (default: the shipped one).")
+@click.option("--min-size", type=click.FloatRange(min=1.0), default=40.0, show_default=True,
+              help="Smallest face box width searched, pixels.")
+@click.option("--max-size", type=click.FloatRange(min=1.0), help="Largest face box width searched, pixels.")
+@click.option("--threshold", type=float, help="Score threshold (default: the model's calibrated one).")
+@click.option("--every", "frame_step", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Videos: use every N-th frame.")
+@click.option("--max-frames", type=click.IntRange(min=1), help="Videos: stop after this many frames each.")
+def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, frame_step, max_frames) -> None:
+    """Find faces in images or videos with the eigenface detector.
+
+    Every window of a scale pyramid is scored by its distance from and in the face space (one
+    correlation per eigenface, no loop over windows), overlapping boxes are suppressed and the
+    rest are kept when they reach the model's threshold (calibrated on face-free images when the
+    model was built). Boxes are x, y, width, height in pixels; a score is higher for more
+    face-like windows. SOURCES are image files or videos (every frame, or every N-th).
+    """
+    from tracking.face.detect import iter_detect_files
+    from tracking.face.eigenfaces import EigenfaceModel, load_default
+
+    model = EigenfaceModel.load(model_path) if model_path else load_default()
+    kwargs = {"min_size": min_size, "max_size": max_size, "threshold": threshold}
+    results = []
+    for res in iter_detect_files(sources, model, frame_step=frame_step, max_frames=max_frames,
+                                 progress=not as_json and sys.stderr.isatty(), **kwargs):
+        if as_json:
+            results.append(res)
+            continue
+        where = res["source"] if res["frame"] == 0 and not res.get("video") else f"{res['source']} frame {res['frame']}"
+        dets = res["detections"]
+        click.echo(f"{where}: {len(dets)} face{'s' if len(dets) != 1 else ''}")
+        for d in dets:
+            x, y, w, h = d["box"]
+            click.echo(f"  box {x:.1f} {y:.1f} {w:.1f} {h:.1f}  score {d['score']:.3f}")
+    if as_json:
+        for r in results:
+            r.pop("video", None)
+        click.echo(json.dumps(results, indent=1))
 
 
-@cli.command("train-eigenfaces", context_settings={"ignore_unknown_options": True})
-@click.argument("args", nargs=-1, type=click.UNPROCESSED)
-def train_eigenfaces(args) -> None:
-    """Rebuild the shipped eigenface model from its training data."""
-    _not_built("train-eigenfaces")
+@cli.command("train-eigenfaces", context_settings=CONTEXT)
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=str),
+              help="Where to write the model (default: the shipped tracking/face/data/eigenfaces_default.npz).")
+@click.option("--candide", "n_candide", type=click.IntRange(min=0), default=1200, show_default=True,
+              help="Rendered Candide-3 training faces.")
+@click.option("--identities", "n_identities", type=click.IntRange(min=1), default=1200, show_default=True,
+              help="Synthetic people among the rendered faces.")
+@click.option("--components", "n_components", type=click.IntRange(min=1), default=24, show_default=True,
+              help="Intensity eigenfaces kept.")
+@click.option("--laplacian-components", type=click.IntRange(min=0), default=16, show_default=True,
+              help="Laplacian (edge) eigenfaces kept; 0 for none.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of the rendered data.")
+@click.option("--json", "as_json", is_flag=True, help="Print the training summary as JSON.")
+def train_eigenfaces(output, n_candide, n_identities, n_components, laplacian_components, seed, as_json) -> None:
+    """Rebuild the eigenface model from its training data.
+
+    Face spaces (SVD of contrast-normalised crops) from scikit-image's lfw_subset faces 0-69 and
+    rendered Candide-3 faces; score weights learned against windows of face-free images; the
+    detection threshold set on other face-free images for 0.05 false positives per 320 x 240
+    frame. lfw_subset faces 70-99 and its 100 non-faces are never used: they are the evaluation
+    split, scored at the end (ROC AUC). Takes a few minutes.
+    """
+    from markerless.faces_training import train_default_model
+
+    if not as_json:
+        click.echo("rendering training faces and scenes, fitting the face spaces and weights (a few minutes) ...", err=True)
+    summary = train_default_model(output, n_candide=n_candide, n_identities=n_identities, seed=seed,
+                                  n_components=n_components, n_laplacian_components=laplacian_components)
+    if as_json:
+        click.echo(json.dumps(summary, indent=1))
+        return
+    ev = summary["lfw_evaluation"]
+    click.echo(f"wrote {summary['path']}: {summary['n_components']} + {summary['n_laplacian_components']} eigenfaces "
+               f"from {summary['n_training_faces']} crops, threshold {summary['threshold']:.3f}")
+    click.echo(f"held-out lfw_subset (faces 70-99 vs 100 non-faces): ROC AUC {ev['auc']:.4f}")
 
 
 @cli.group(context_settings=CONTEXT)

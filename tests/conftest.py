@@ -8,6 +8,13 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # `make test` runs one pytest-xdist worker per core: one intra-op thread each, or torch's
+    # convolutions (the face detector's) oversubscribe the cores and run several times slower.
+    import torch
+
+    torch.set_num_threads(1)
 DATA_REAL = (REPO / ".." / "shared" / "data-real").resolve()
 
 

@@ -67,3 +67,45 @@ def test_verbosity_options_parse():
 
     res = CliRunner().invoke(cli, ["-vv", "-q", "--help"])
     assert res.exit_code == 0
+
+
+def test_detect_faces_prints_boxes_and_json(tmp_path):
+    import json
+
+    import cv2
+    import numpy as np
+    from skimage import data
+
+    img = tmp_path / "astronaut.png"
+    cv2.imwrite(str(img), np.ascontiguousarray(data.astronaut()[:, :, ::-1]))
+    flat = tmp_path / "flat.png"
+    cv2.imwrite(str(flat), np.full((120, 160), 128, np.uint8))
+    r = _run("detect", "faces", str(img), str(flat), "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert [o["source"] for o in out] == [str(img), str(flat)]
+    assert [o["frame"] for o in out] == [0, 0]
+    assert out[1]["detections"] == []
+    dets = out[0]["detections"]
+    assert dets and all(set(d) == {"box", "score"} and len(d["box"]) == 4 for d in dets)
+    assert [d["score"] for d in dets] == sorted((d["score"] for d in dets), reverse=True)
+    text = _run("detect", "faces", str(img))
+    assert text.returncode == 0 and f"{img}: {len(dets)} face" in text.stdout
+
+
+def test_detect_faces_bad_input_exits_2(tmp_path):
+    bad = tmp_path / "broken.jpg"
+    bad.write_bytes(b"not a jpeg")
+    r = _run("detect", "faces", str(bad))
+    assert r.returncode == 2 and "broken.jpg" in r.stderr and "Traceback" not in r.stderr
+    r = _run("detect", "faces", str(tmp_path / "missing.png"))
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    model = tmp_path / "model.npz"
+    model.write_bytes(b"junk")
+    r = _run("detect", "faces", "--model", str(model), str(bad))
+    assert r.returncode == 2 and "model.npz" in r.stderr
+
+
+def test_train_eigenfaces_help_names_the_evaluation_split():
+    r = _run("train-eigenfaces", "--help")
+    assert r.returncode == 0 and "70-99" in r.stdout

@@ -1,0 +1,629 @@
+"""Rendered Candide-3 faces for the eigenface model: training crops, detection scenes, identities.
+
+``tracking.face`` fits and calibrates eigenface models from arrays
+(:mod:`tracking.face.train`); this application-side module renders the Candide faces those arrays
+come from, with :mod:`markerless.synthetic.face` and :mod:`markerless.synthetic.raster`:
+
+- :func:`render_face` renders one textured head (an identity, a pose, an expression, a light)
+  in front of a background and returns the image and the face's three alignment landmarks
+  (image-left eye, image-right eye, mouth centre, projected from the Candide vertices);
+- :func:`render_training_crops` turns many such renders into 25 x 25 crops aligned like the
+  ``lfw_subset`` faces (:func:`tracking.face.train.crop_face`);
+- :func:`render_scene` makes a detection test frame: a head at a random place, size, pose and
+  lighting over a cluttered background, with the true face box;
+- :func:`clutter_background` makes face-free cluttered backgrounds (calibration negatives and
+  scene backgrounds, drawn from disjoint seeds);
+- :func:`train_default_model` is what ``markerless train-eigenfaces`` runs: render the Candide
+  crops and backgrounds and call :func:`tracking.face.train.train_default`.
+
+World frame: Y up; the head looks along +Z towards a camera on the +Z axis looking back at the
+origin (:func:`markerless.synthetic.virtual_rig.look_at`). Head rotation
+``R = R_y(yaw) R_x(pitch) R_z(roll)`` as in :mod:`markerless.synthetic.face`, angles in degrees.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from calibration.camera import Camera
+from capture.errors import InputError
+from markerless.synthetic.boards import background_image
+from markerless.synthetic.face import face_mesh
+from markerless.synthetic.raster import render
+from markerless.synthetic.virtual_rig import look_at
+from tracking.body.quaternion import quat_from_euler, quat_to_matrix
+from tracking.face.train import PATCH_SHAPE, box_from_landmarks, crop_box, crop_face, train_default
+
+__all__ = [
+    "PUPIL_LEFT",
+    "PUPIL_RIGHT",
+    "MOUTH",
+    "head_rotation",
+    "face_landmarks",
+    "clutter_background",
+    "RenderedFace",
+    "render_face",
+    "random_view",
+    "render_training_crops",
+    "render_training_set",
+    "render_identity_set",
+    "FaceScene",
+    "render_scene",
+    "scene_background",
+    "training_frames",
+    "train_default_model",
+    "truth_face_boxes",
+]
+
+#: Head poses of the rendered training faces and scenes: those of the face-mono / face-stereo
+#: presets (:func:`markerless.synthetic.face.head_motion`), so the shipped model finds their heads.
+TRAIN_MAX_YAW_DEG = 40.0
+TRAIN_MAX_PITCH_DEG = 25.0
+
+#: Identity seeds of the rendered training faces start here, far from the small seeds that
+#: ``markerless synth`` takes (a take's head is ``face_identity(seed)``), the test scenes
+#: (``10_000 + seed``) and identification sets, so no test head was seen in training.
+TRAIN_IDENTITY_BASE = 5_000_000
+
+#: Candide vertices whose mean is the subject's left pupil / right pupil / mouth centre.
+PUPIL_LEFT = (67, 68, 71, 72)
+PUPIL_RIGHT = (69, 70, 73, 74)
+MOUTH = (7, 8)
+
+_IOD_M = 0.062  # rough interpupillary distance of the synthetic heads, for framing only
+#: Interpupillary distance as a fraction of the face box width in the lfw_subset alignment.
+CROP_IOD_FRACTION = 8.9 / 25.0
+
+
+def head_rotation(yaw_deg: float = 0.0, pitch_deg: float = 0.0, roll_deg: float = 0.0) -> np.ndarray:
+    """``R = R_y(yaw) R_x(pitch) R_z(roll)`` (3, 3) float64, the convention of the synthetic heads."""
+    return quat_to_matrix(quat_from_euler(np.radians([yaw_deg, pitch_deg, roll_deg]), "YXZ"))
+
+
+def face_landmarks(face_vertices_world: np.ndarray, camera: Camera) -> np.ndarray:
+    """The three alignment landmarks of a rendered Candide face, in pixels.
+
+    Parameters
+    ----------
+    face_vertices_world : (113, 3) float64, metres: the ``face`` mesh's vertices
+    camera : Camera
+
+    Returns
+    -------
+    landmarks : (3, 2) float64, pixel-centre coordinates: image-left eye, image-right eye, mouth
+    """
+    v = np.asarray(face_vertices_world, dtype=np.float64)
+    pts = np.stack([v[list(PUPIL_LEFT)].mean(0), v[list(PUPIL_RIGHT)].mean(0), v[list(MOUTH)].mean(0)])
+    px = camera.project_world(pts)
+    if px[0, 0] > px[1, 0]:
+        px[[0, 1]] = px[[1, 0]]
+    return px
+
+
+def clutter_background(size: tuple[int, int], seed: int = 0) -> np.ndarray:
+    """A face-free cluttered background: smooth colour noise, shapes, stripes, texture.
+
+    Parameters
+    ----------
+    size : (W, H) pixels
+    seed : int
+
+    Returns
+    -------
+    image : (H, W, 3) uint8 BGR
+    """
+    W, H = (int(v) for v in size)
+    rng = np.random.default_rng([int(seed), 0xFACE])
+    img = np.zeros((H, W, 3), np.float32)
+    for scale, amp in ((4, 70.0), (16, 30.0), (48, 12.0)):
+        small = rng.normal(size=(max(2, H * scale // max(W, H)), max(2, scale), 3)).astype(np.float32)
+        img += amp * cv2.resize(small, (W, H), interpolation=cv2.INTER_CUBIC)
+    img += rng.uniform(60, 180, 3).astype(np.float32)
+    n_shapes = int(rng.integers(4, 14))
+    for _ in range(n_shapes):
+        colour = tuple(float(c) for c in rng.uniform(0, 255, 3))
+        kind = rng.integers(4)
+        cx, cy = rng.uniform(0, W), rng.uniform(0, H)
+        r = rng.uniform(0.03, 0.25) * max(W, H)
+        if kind == 0:
+            cv2.rectangle(img, (int(cx - r), int(cy - r * rng.uniform(0.3, 1.5))), (int(cx + r), int(cy + r)), colour, -1)
+        elif kind == 1:
+            cv2.ellipse(img, (int(cx), int(cy)), (int(r), int(r * rng.uniform(0.3, 1.0))), float(rng.uniform(0, 180)), 0, 360, colour, -1)
+        elif kind == 2:
+            th = int(rng.integers(1, 6))
+            cv2.line(img, (int(cx - r), int(cy - r)), (int(cx + r * rng.uniform(-1, 1)), int(cy + r)), colour, th)
+        else:  # a stripe pattern patch
+            x0, y0 = int(cx), int(cy)
+            x1, y1 = min(W, x0 + int(r)), min(H, y0 + int(r))
+            if x1 > x0 and y1 > y0:
+                period = rng.uniform(3, 14)
+                yy, xx = np.mgrid[y0:y1, x0:x1]
+                ang = rng.uniform(0, math.pi)
+                wave = 0.5 + 0.5 * np.sin((xx * math.cos(ang) + yy * math.sin(ang)) * 2 * math.pi / period)
+                img[y0:y1, x0:x1] = img[y0:y1, x0:x1] * (1 - wave[..., None]) + np.array(colour, np.float32) * wave[..., None]
+    img = cv2.GaussianBlur(img, (0, 0), rng.uniform(0.6, 1.5))
+    img += rng.normal(0, 3.0, img.shape).astype(np.float32)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+@dataclass(frozen=True, eq=False)
+class RenderedFace:
+    """One rendered head.
+
+    Attributes
+    ----------
+    image : (H, W, 3) uint8 BGR
+    landmarks : (3, 2) float64, pixels: image-left eye, image-right eye, mouth centre
+    box : (4,) float64, (x, y, w, h) pixels: the aligned-crop box (:func:`tracking.face.train.box_from_landmarks`)
+    identity : int
+    yaw_deg, pitch_deg, roll_deg : float
+    """
+
+    image: np.ndarray
+    landmarks: np.ndarray
+    box: np.ndarray
+    identity: int
+    yaw_deg: float
+    pitch_deg: float
+    roll_deg: float
+
+
+def _camera(size: tuple[int, int], f: float) -> Camera:
+    W, H = size
+    return Camera(
+        name="synthetic",
+        image_size=(int(W), int(H)),
+        model="pinhole",
+        intrinsics=np.array([f, f, (W - 1) / 2.0, (H - 1) / 2.0]),
+        rt_cam_world=look_at([0.0, 0.0, 1.0], [0.0, 0.0, 0.0]),
+    )
+
+
+def render_face(
+    identity: int,
+    *,
+    size: tuple[int, int] = (112, 112),
+    face_width_px: float = 80.0,
+    centre_px: tuple[float, float] | None = None,
+    yaw_deg: float = 0.0,
+    pitch_deg: float = 0.0,
+    roll_deg: float = 0.0,
+    au: Mapping[str, float] | None = None,
+    light_dir=(0.3, 1.0, 0.45),
+    ambient: float = 0.35,
+    diffuse: float = 0.65,
+    background=None,
+    hfov_deg: float = 40.0,
+    supersample: int = 2,
+    neck: bool = True,
+    texture_width: int = 256,
+) -> RenderedFace:
+    """Render one synthetic head and give its alignment landmarks.
+
+    Parameters
+    ----------
+    identity : int
+        Seed of :func:`markerless.synthetic.face.face_identity` (shape units and textures).
+    size : (W, H) pixels
+    face_width_px : float, pixels
+        About the width of the face box (2.8 interpupillary distances).
+    centre_px : (u, v) pixels, optional
+        Where the head's model origin (a little below the eyes) projects; default the centre.
+    yaw_deg, pitch_deg, roll_deg : float, degrees
+    au : mapping {animation unit key: weight}, optional
+    light_dir : (3,) world frame, towards the light (None: headlight)
+    ambient, diffuse : float
+    background : (H, W, 3) uint8 BGR, optional (default flat grey)
+    hfov_deg : float
+        Camera horizontal field of view.
+    supersample : int
+    neck : bool
+    texture_width : int
+        Face texture width in texels (the texture is made once per identity and cached).
+
+    Returns
+    -------
+    RenderedFace
+    """
+    W, H = size
+    f = (W / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
+    cam = _camera(size, f)
+    iod_px = face_width_px * CROP_IOD_FRACTION
+    dist = f * _IOD_M / iod_px
+    u, v = ((W - 1) / 2.0, (H - 1) / 2.0) if centre_px is None else centre_px
+    # camera at (0, 0, 1) looking at the origin: image u grows with world x, v with -y
+    z = 1.0 - dist
+    t = np.array([(u - (W - 1) / 2.0) * dist / f, -(v - (H - 1) / 2.0) * dist / f, z])
+    R = head_rotation(yaw_deg, pitch_deg, roll_deg)
+    meshes = face_mesh(int(identity), au=au, R=R, t=t, neck=neck, texture_width=texture_width)
+    res = render(meshes, cam, light_dir_world=light_dir, ambient=ambient, diffuse=diffuse,
+                 supersample=supersample, background_image=background)
+    lm = face_landmarks(meshes[0].vertices, cam)
+    return RenderedFace(res.image, lm, box_from_landmarks(lm), int(identity), float(yaw_deg), float(pitch_deg), float(roll_deg))
+
+
+def random_view(rng: np.random.Generator, *, max_yaw_deg: float = 25.0, max_pitch_deg: float = 15.0,
+                max_roll_deg: float = 10.0, expressions: bool = True, lighting: str = "varied") -> dict:
+    """Random pose, expression and lighting keyword arguments for :func:`render_face`.
+
+    ``lighting="varied"`` draws the light direction, ambient and diffuse levels at random;
+    ``"mild"`` keeps the renderer's default light with small changes (+-15 % levels, +-0.2 in
+    direction).
+
+    Returns
+    -------
+    dict with ``yaw_deg``, ``pitch_deg``, ``roll_deg``, ``au``, ``light_dir``, ``ambient``, ``diffuse``
+    """
+    au = {}
+    if expressions:
+        for key, p, hi in (("jaw_drop", 0.3, 0.5), ("smile", 0.3, 0.8), ("outer_brow_raiser", 0.2, 0.8),
+                           ("eyes_closed", 0.1, 0.8), ("lip_stretcher", 0.15, 0.6)):
+            if rng.uniform() < p:
+                au[key] = float(rng.uniform(0.1, hi))
+    pose = {
+        "yaw_deg": float(rng.uniform(-max_yaw_deg, max_yaw_deg)),
+        "pitch_deg": float(rng.uniform(-max_pitch_deg, max_pitch_deg)),
+        "roll_deg": float(rng.uniform(-max_roll_deg, max_roll_deg)),
+        "au": au,
+    }
+    if lighting == "mild":
+        d = np.array([0.3, 1.0, 0.45]) + rng.uniform(-0.2, 0.2, 3)
+        return pose | {"light_dir": tuple(float(v) for v in d), "ambient": float(0.35 * rng.uniform(0.85, 1.15)),
+                       "diffuse": float(0.65 * rng.uniform(0.85, 1.15))}
+    if lighting != "varied":
+        raise InputError(f"lighting: expected 'varied' or 'mild', got {lighting!r}")
+    ambient = float(rng.uniform(0.25, 0.6))
+    return pose | {
+        "light_dir": (float(rng.uniform(-1, 1)), float(rng.uniform(0.0, 1.2)), float(rng.uniform(0.3, 1.2))),
+        "ambient": ambient,
+        "diffuse": float(rng.uniform(0.4, 1.0 - ambient + 0.25)),
+    }
+
+
+def render_training_crops(
+    n: int,
+    seed: int = 0,
+    *,
+    identities: Sequence[int] | None = None,
+    n_identities: int = 40,
+    max_yaw_deg: float = 25.0,
+    max_pitch_deg: float = 15.0,
+    max_roll_deg: float = 10.0,
+    expressions: bool = True,
+    lighting: str = "varied",
+    background: str = "mixed",
+    patch_shape: tuple[int, int] = PATCH_SHAPE,
+) -> np.ndarray:
+    """Aligned 25 x 25 grey crops of rendered Candide faces (random identities, poses, lights).
+
+    Parameters
+    ----------
+    n : int
+        Number of crops.
+    seed : int
+    identities : sequence of int, optional
+        Identity seeds, each for an equal run of consecutive crops (default ``TRAIN_IDENTITY_BASE + 100_000 * seed + k``
+        for k < ``n_identities``).
+    n_identities : int
+        Number of identities when ``identities`` is not given (textures are cached per identity,
+        so fewer identities render faster).
+    max_yaw_deg, max_pitch_deg, max_roll_deg : float, degrees
+    expressions : bool
+    lighting : {"varied", "mild"}
+        See :func:`random_view`.
+    background : {"clutter", "room", "mixed"}
+        See :func:`scene_background`.
+    patch_shape : (h, w)
+        Crop size (aligned like the 25 x 25 crops, scaled).
+
+    Returns
+    -------
+    crops : (n, h, w) float64 grey values in [0, 1]
+    """
+    return _render_set(n, seed, 0, identities=identities, n_identities=n_identities, max_yaw_deg=max_yaw_deg,
+                       max_pitch_deg=max_pitch_deg, max_roll_deg=max_roll_deg, expressions=expressions,
+                       lighting=lighting, background=background, patch_shape=patch_shape)[0]
+
+
+def render_training_set(n: int, seed: int = 0, *, near_misses_per_face: int = 2, n_identities: int = 40,
+                        **kwargs) -> tuple[np.ndarray, np.ndarray]:
+    """Face crops as the detector sees them and "near misses": windows on the same renders that
+    are off-centre (by 15-50 % of the face width) or of the wrong size (0.45-0.75 or 1.4-2.2 times
+    the face box), which the detector must score lower than the window on the face.
+
+    A face crop is the axis-aligned detection window on the true box
+    (:func:`tracking.face.train.crop_box` of :func:`~tracking.face.train.box_from_landmarks`): the
+    head's roll stays in it, as it does in the windows :func:`tracking.face.detect.detect` scores.
+
+    Parameters
+    ----------
+    n : int, number of renders (aligned crops)
+    seed : int
+    near_misses_per_face : int
+    n_identities : int
+    **kwargs
+        As for :func:`render_training_crops`.
+
+    Returns
+    -------
+    faces : (n, 25, 25) float64 grey values in [0, 1]
+    near_misses : (n * near_misses_per_face, 25, 25) float64
+    """
+    return _render_set(n, seed, int(near_misses_per_face), n_identities=n_identities, **kwargs)
+
+
+def _near_miss(lm: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Landmarks moved so that their aligned crop is a badly placed window on the face."""
+    c = lm.mean(axis=0)
+    width = np.linalg.norm(lm[1] - lm[0]) / CROP_IOD_FRACTION
+    if rng.uniform() < 0.5:  # off-centre, about the right size
+        s = rng.uniform(0.85, 1.15)
+        ang = rng.uniform(0, 2 * math.pi)
+        shift = rng.uniform(0.15, 0.5) * width * np.array([math.cos(ang), math.sin(ang)])
+    else:  # the wrong size, roughly centred
+        s = rng.uniform(0.45, 0.75) if rng.uniform() < 0.5 else rng.uniform(1.4, 2.2)
+        shift = rng.uniform(-0.1, 0.1, 2) * width
+    return c + shift + (lm - c) * s
+
+
+def _render_set(n, seed, near, *, identities=None, n_identities=40, max_yaw_deg=25.0, max_pitch_deg=15.0,
+                max_roll_deg=10.0, expressions=True, lighting="varied", background="mixed", patch_shape=PATCH_SHAPE,
+                aligned=True):
+    if n < 1:
+        raise InputError(f"render_training_crops: n must be >= 1, got {n}")
+    rng = np.random.default_rng([int(seed), 0xC40])
+    # near misses need room around the face: a bigger canvas, a smaller face
+    size, width = ((176, 176), 60.0) if near else ((112, 112), 80.0)
+    out, misses = [], []
+    for i in range(int(n)):
+        # consecutive crops share an identity (its textures stay in the renderer's small cache)
+        if identities is not None:
+            ident = int(identities[i * len(identities) // int(n)])
+        else:
+            ident = TRAIN_IDENTITY_BASE + 100_000 * int(seed) + i * int(n_identities) // int(n)
+        view = random_view(rng, max_yaw_deg=max_yaw_deg, max_pitch_deg=max_pitch_deg,
+                           max_roll_deg=max_roll_deg, expressions=expressions, lighting=lighting)
+        bg = scene_background(size, int(rng.integers(1 << 20)), background, rng, offset=3_000_000)
+        centre = ((size[0] - 1) / 2 + rng.uniform(-3, 3), size[1] * 0.46 + rng.uniform(-3, 3))
+        r = render_face(ident, size=size, face_width_px=width, background=bg, centre_px=centre, **view)
+        if aligned:
+            out.append(crop_face(r.image, r.landmarks, patch_shape))
+        else:  # what the detector's axis-aligned window on the true box sees (roll kept)
+            out.append(crop_box(r.image, box_from_landmarks(r.landmarks), patch_shape))
+        for _ in range(near):
+            misses.append(crop_box(r.image, box_from_landmarks(_near_miss(r.landmarks, rng)), patch_shape))
+    return np.stack(out), (np.stack(misses) if misses else np.zeros((0, *patch_shape)))
+
+
+def render_identity_set(
+    identities: Sequence[int],
+    per_identity: int,
+    seed: int = 0,
+    *,
+    max_yaw_deg: float = 15.0,
+    max_pitch_deg: float = 10.0,
+    max_roll_deg: float = 8.0,
+    lighting: str = "mild",
+    expressions: bool = False,
+    background: str = "room",
+    patch_shape: tuple[int, int] = PATCH_SHAPE,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Aligned crops of several synthetic people for identification (poses, lights, expressions vary).
+
+    Parameters
+    ----------
+    identities : sequence of int, identity seeds (Candide shape units and textures differ)
+    per_identity : int, crops per identity
+    seed : int, seeds the views (use different seeds for enrolment and test sets)
+    max_yaw_deg, max_pitch_deg, max_roll_deg : float, degrees
+    lighting, expressions, background
+        See :func:`render_training_crops` (defaults: mild lighting, neutral faces, room backgrounds).
+    patch_shape : (h, w)
+
+    Returns
+    -------
+    crops : (len(identities) * per_identity, h, w) float64
+    labels : (len(identities) * per_identity,) int64, the identity seed of each crop
+    """
+    crops = render_training_crops(len(identities) * int(per_identity), seed, identities=list(identities),
+                                  max_yaw_deg=max_yaw_deg, max_pitch_deg=max_pitch_deg, max_roll_deg=max_roll_deg,
+                                  lighting=lighting, expressions=expressions, background=background,
+                                  patch_shape=patch_shape)
+    labels = np.repeat(np.asarray(identities, dtype=np.int64), int(per_identity))
+    return crops, labels
+
+
+@dataclass(frozen=True, eq=False)
+class FaceScene:
+    """A detection test frame.
+
+    Attributes
+    ----------
+    image : (H, W, 3) uint8 BGR
+    boxes : (F, 4) float64, (x, y, w, h) pixels: the true face boxes
+    yaw_deg : (F,) float64
+    identities : (F,) int
+    """
+
+    image: np.ndarray
+    boxes: np.ndarray
+    yaw_deg: np.ndarray
+    identities: np.ndarray
+
+
+def render_scene(
+    seed: int,
+    size: tuple[int, int] = (320, 240),
+    *,
+    face_width_px: tuple[float, float] = (50.0, 120.0),
+    max_yaw_deg: float = 25.0,
+    max_pitch_deg: float = 15.0,
+    max_roll_deg: float = 10.0,
+    with_face: bool = True,
+    background: str = "mixed",
+    supersample: int = 2,
+) -> FaceScene:
+    """A frame with one synthetic head (or none) over a cluttered background, and its truth.
+
+    The head's identity is ``10_000 + seed`` (training crops use identities below 10_000). Seeds
+    from 100_000 up are taken by :func:`train_default_model` (mining and calibration scenes), so
+    test scenes should use smaller ones.
+
+    Parameters
+    ----------
+    seed : int
+    size : (W, H) pixels
+    face_width_px : (lo, hi) pixels, range of the face box width
+    max_yaw_deg, max_pitch_deg, max_roll_deg : float, degrees
+    with_face : bool
+        False gives a face-free frame (the background only).
+    background : {"clutter", "room", "mixed"}
+        :func:`clutter_background`, the smooth "room" of
+        :func:`markerless.synthetic.boards.background_image`, or either at random.
+    supersample : int
+
+    Returns
+    -------
+    FaceScene
+    """
+    rng = np.random.default_rng([int(seed), 0x5CE])
+    W, H = size
+    bg = scene_background(size, int(seed), background, rng)
+    if not with_face:
+        return FaceScene(bg, np.zeros((0, 4)), np.zeros(0), np.zeros(0, int))
+    fw = float(rng.uniform(*face_width_px))
+    m = 0.6 * fw
+    centre = (float(rng.uniform(m, W - 1 - m)), float(rng.uniform(m, H - 1 - m * 1.1)))
+    view = random_view(rng, max_yaw_deg=max_yaw_deg, max_pitch_deg=max_pitch_deg, max_roll_deg=max_roll_deg)
+    r = render_face(10_000 + int(seed), size=size, face_width_px=fw, centre_px=centre, background=bg,
+                    hfov_deg=60.0, supersample=supersample, **view)
+    return FaceScene(r.image, r.box[None], np.array([r.yaw_deg]), np.array([r.identity]))
+
+
+def scene_background(size: tuple[int, int], seed: int, kind: str = "mixed", rng: np.random.Generator | None = None,
+                     *, offset: int = 0) -> np.ndarray:
+    """A face-free background: ``"clutter"``, ``"room"`` or (``"mixed"``) either at random.
+
+    ``offset`` separates seed ranges: scenes use 0, :func:`train_default_model` uses 1_000_000
+    (weight learning) and 2_000_000 (threshold calibration).
+
+    Returns
+    -------
+    image : (H, W, 3) uint8 BGR
+    """
+    if kind not in ("clutter", "room", "mixed"):
+        raise InputError(f"background: expected 'clutter', 'room' or 'mixed', got {kind!r}")
+    if kind == "mixed":
+        rng = np.random.default_rng([int(seed), offset, 0xB6]) if rng is None else rng
+        kind = "room" if rng.uniform() < 0.5 else "clutter"
+    if kind == "room":
+        return background_image(size, seed=int(seed) + offset + 7)
+    return clutter_background(size, seed=int(seed) + offset)
+
+
+def training_frames(purpose: str, seed: int = 0, *, n_backgrounds: int = 16, n_scenes: int = 60,
+                    max_yaw_deg: float = 25.0, max_pitch_deg: float = 15.0) -> list:
+    """The frames :func:`train_default_model` learns the weights on (``"mining"``) or sets the
+    threshold with (``"calibration"``): disjoint seed ranges, none shared with test scenes.
+
+    Returns
+    -------
+    list of images (640 x 480 face-free backgrounds, half room, half clutter) and
+    (image, face_boxes (1, 4)) pairs (320 x 240 frames with a head, :func:`render_scene`)
+    """
+    if purpose not in ("mining", "calibration"):
+        raise InputError(f"purpose: expected 'mining' or 'calibration', got {purpose!r}")
+    base, offset = (100_000, 1_000_000) if purpose == "mining" else (200_000, 2_000_000)
+    base += 1000 * int(seed)
+    kinds = ("clutter", "room")
+    out: list = [scene_background((640, 480), k, kinds[k % 2], offset=offset + 10_000 * int(seed)) for k in range(n_backgrounds)]
+    for k in range(n_scenes):
+        sc = render_scene(base + k, background=kinds[k % 2], max_yaw_deg=max_yaw_deg, max_pitch_deg=max_pitch_deg)
+        out.append((sc.image, sc.boxes))
+    return out
+
+
+def train_default_model(
+    output_path: str | os.PathLike | None = None,
+    *,
+    n_candide: int = 1200,
+    n_identities: int = 1200,
+    n_backgrounds: int = 24,
+    n_scenes: int = 100,
+    max_yaw_deg: float = TRAIN_MAX_YAW_DEG,
+    max_pitch_deg: float = TRAIN_MAX_PITCH_DEG,
+    seed: int = 0,
+    **train_kwargs,
+) -> dict:
+    """Rebuild the default eigenface model (what ``markerless train-eigenfaces`` runs).
+
+    Renders ``n_candide`` Candide training crops of ``n_identities`` people and two near misses
+    each (:func:`render_training_set`), and two disjoint sets of frames, each ``n_backgrounds``
+    face-free 640 x 480 backgrounds (:func:`scene_background`, half clutter, half room) plus
+    ``n_scenes`` 320 x 240 frames with a head and its true box (:func:`render_scene`, seeds from
+    100_000 and 200_000): one set to learn the feature weights (the windows next to the heads are
+    the hardest negatives), one to calibrate the threshold. Then calls
+    :func:`tracking.face.train.train_default` with them.
+
+    Parameters
+    ----------
+    output_path : path, optional
+        Default: the shipped ``tracking/face/data/eigenfaces_default.npz``.
+    n_candide, n_backgrounds, seed : int
+    **train_kwargs
+        Passed to :func:`tracking.face.train.train_default`.
+
+    Returns
+    -------
+    summary : dict (see :func:`tracking.face.train.train_default`)
+    """
+    pose = {"max_yaw_deg": max_yaw_deg, "max_pitch_deg": max_pitch_deg}
+    crops, near_misses = render_training_set(n_candide, seed, n_identities=n_identities, near_misses_per_face=2, **pose)
+    mining = training_frames("mining", seed, n_backgrounds=n_backgrounds, n_scenes=n_scenes, **pose)
+    calib = training_frames("calibration", seed, n_backgrounds=n_backgrounds, n_scenes=n_scenes, **pose)
+    return train_default(output_path, extra_faces=crops, negative_crops=near_misses, mining_images=mining, calibration_images=calib,
+                         extra_faces_source=f"{n_candide} rendered Candide-3 faces (markerless.faces_training, seed {seed})",
+                         **train_kwargs)
+
+
+def truth_face_boxes(take_folder: str | os.PathLike) -> dict[str, np.ndarray]:
+    """The true face box of every frame in every camera of a synthetic take with a face.
+
+    The box the detector should find (:func:`tracking.face.train.box_from_landmarks` of the
+    projected eye and mouth landmarks), from ``TAKE/truth/face.json`` and ``TAKE/truth/rig.json``.
+
+    Parameters
+    ----------
+    take_folder : path of a take made by ``markerless synth`` (face-mono, face-stereo, full)
+
+    Returns
+    -------
+    boxes : {camera: (F, 4) float64 (x, y, w, h) pixels}; frame ``f`` of the take (before frame
+        offsets) is row ``f``; NaN rows where the face is not tracked in the truth.
+    """
+    from pathlib import Path
+
+    from calibration.rig import read_rig
+    from tracking.face.candide import candide_geometry, load_candide, metric_scale
+    from tracking.face.facefile import read_face_json
+
+    folder = Path(take_folder)
+    rig = read_rig(folder / "truth" / "rig.json")
+    ft = read_face_json(folder / "truth" / "face.json")
+    m = load_candide()
+    s = metric_scale(m, ft.eye_corner_distance_m, ft.shape_units)
+    out = {cam.name: np.full((ft.n_frames, 4), np.nan) for cam in rig.cameras}
+    for f in range(ft.n_frames):
+        if not np.all(np.isfinite(ft.rotation_xyzw[f])):
+            continue
+        R = quat_to_matrix(ft.rotation_xyzw[f])
+        g = candide_geometry(m, ft.shape_units, dict(zip(ft.au_names, ft.au[f])), scale=s, R=R, t=ft.translation_m[f])
+        for cam in rig.cameras:
+            out[cam.name][f] = box_from_landmarks(face_landmarks(g, cam))
+    return out

@@ -1,0 +1,106 @@
+"""Rendered Candide faces and the eigenface model: alignment, detection in frames, identification.
+
+These live on the application side because they render with markerless.synthetic; the model is
+the shipped default (tracking/face/data/eigenfaces_default.npz, built by
+markerless.faces_training.train_default_model). Scene seeds are below 100_000, so none of these
+frames, heads or backgrounds was used to train or calibrate the model.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from markerless.faces_training import (
+    clutter_background,
+    render_face,
+    render_identity_set,
+    render_scene,
+    render_training_crops,
+    train_default_model,
+)
+from tracking.face.detect import detect, match_detections
+from tracking.face.eigenfaces import EigenfaceModel, load_default
+from tracking.face.identify import FaceGallery
+from tracking.face.train import CROP_LANDMARKS, crop_face
+
+
+def test_rendered_landmarks_align_crops_like_lfw():
+    r = render_face(3, size=(160, 160), face_width_px=100.0, background=clutter_background((160, 160), 4))
+    assert r.image.shape == (160, 160, 3)
+    assert r.landmarks[0, 0] < r.landmarks[1, 0] and r.landmarks[2, 1] > r.landmarks[0, 1]
+    assert r.box[2] == pytest.approx(100.0, rel=0.15)
+    crop = crop_face(r.image, r.landmarks)
+    # the pupils are dark, and the crop looks like the mean LFW face
+    u, v = np.rint(CROP_LANDMARKS[:2]).astype(int).T
+    assert np.all(crop[v, u] < np.median(crop))
+    # over many heads, the darkest spots of the mean crop (the eyes) sit where lfw_subset's are
+    mean = render_training_crops(16, seed=11, n_identities=8, max_yaw_deg=10, max_pitch_deg=8, lighting="mild").mean(0)
+    for eye in CROP_LANDMARKS[:2]:
+        u0, v0 = np.rint(eye).astype(int)
+        win = mean[v0 - 3 : v0 + 4, u0 - 3 : u0 + 4]
+        dv, du = np.unravel_index(np.argmin(win), win.shape)
+        assert np.hypot(u0 - 3 + du - eye[0], v0 - 3 + dv - eye[1]) <= 1.5
+
+
+def test_training_crops_are_reproducible_and_varied():
+    a = render_training_crops(4, seed=7, n_identities=2)
+    b = render_training_crops(4, seed=7, n_identities=2)
+    assert a.shape == (4, 25, 25) and np.array_equal(a, b)
+    assert not np.allclose(a[0], a[1])
+
+
+def _evaluate(scenes, empty, model):
+    found, fps, centre = [], 0, []
+    for sc in scenes:
+        dets = detect(sc.image, model)
+        boxes = np.array([d.box for d in dets]).reshape(-1, 4)
+        f, fp = match_detections(boxes, sc.boxes, centre_tol=0.10)
+        found.append(bool(f[0]))
+        fps += int(fp.sum())
+        if f[0]:
+            b = boxes[~fp][0]
+            centre.append(np.hypot(*(b[:2] + b[2:] / 2 - sc.boxes[0, :2] - sc.boxes[0, 2:] / 2)) / sc.boxes[0, 2])
+    fps += sum(len(detect(sc.image, model)) for sc in empty)
+    return np.mean(found), fps / (len(scenes) + len(empty)), (max(centre) if centre else np.nan)
+
+
+@pytest.mark.parametrize("background", ["room", "clutter"])
+def test_detects_rendered_heads(background):
+    """Varied heads (identities, poses within 20 deg yaw, expressions) and lighting."""
+    model = load_default()
+    scenes = [render_scene(s, background=background, max_yaw_deg=20.0) for s in range(12)]
+    empty = [render_scene(500 + s, background=background, with_face=False) for s in range(4)]
+    recall, fp_per_frame, worst_centre = _evaluate(scenes, empty, model)
+    assert recall >= 0.9
+    assert fp_per_frame <= 0.15
+    assert worst_centre <= 0.10
+
+
+def test_identifies_synthetic_people_better_than_opencv():
+    """12 Candide identities (shape units and textures differ), poses within 15 degrees."""
+    ids = list(range(20000, 20012))
+    enrol, le = render_identity_set(ids, 6, seed=1)
+    test, lt = render_identity_set(ids, 8, seed=2)
+    g = FaceGallery()
+    for i in ids:
+        g.enroll(str(i), enrol[le == i])
+    res = g.identify_many(test)
+    ours = np.mean([name == str(lab) for (name, _), lab in zip(res, lt)])
+    rec = cv2.face.EigenFaceRecognizer_create()
+    u8 = [np.clip(c * 255, 0, 255).astype(np.uint8) for c in enrol]
+    rec.train(u8, le.astype(np.int32))
+    theirs = np.mean([rec.predict(np.clip(c * 255, 0, 255).astype(np.uint8))[0] == lab for c, lab in zip(test, lt)])
+    assert ours >= 0.95, (ours, theirs)
+    assert ours > theirs
+
+
+@pytest.mark.slow
+def test_train_default_model_small(tmp_path):
+    summary = train_default_model(tmp_path / "m.npz", n_candide=40, n_identities=8, n_backgrounds=2, n_scenes=4,
+                                  n_components=6, n_laplacian_components=4)
+    m = EigenfaceModel.load(tmp_path / "m.npz")
+    assert summary["n_extra_faces"] == 40
+    assert np.isfinite(m.threshold)
+    assert m.info["training_data"]["lfw_subset_faces"] == "0-69"

@@ -1,0 +1,732 @@
+"""Face detection with an eigenface model: a scale pyramid of score maps, then non-maximum suppression.
+
+For each pyramid level the image is shrunk (area averaging) so that faces of one size fill the
+model's ``h x w`` window, every window of the level is scored at once (:func:`score_map`:
+correlations by FFT of the image and of its Laplacian with the eigenfaces, the mean faces, the
+nuisance basis and the mask give every window's face-space coordinates, residuals and contrast;
+:mod:`tracking.face.eigenfaces` explains why that is exact), and the local maxima that reach the
+threshold become candidate boxes. Greedy non-maximum suppression across all levels keeps the
+best of overlapping boxes.
+
+The threshold is the model's, calibrated when the model was built on face-free images (see
+:func:`tracking.face.train.calibrate_threshold`), unless one is given.
+
+Boxes are ``(x, y, w, h)`` in pixels of the input image with OpenCV's ``Rect`` convention: the box
+covers ``x <= u < x + w`` where pixel column ``j`` spans ``[j, j + 1)`` (so a box's centre in
+pixel-centre coordinates is ``(x + w / 2 - 0.5, y + h / 2 - 0.5)``). A box is the model's window:
+for the shipped model, a face crop aligned like scikit-image's ``lfw_subset`` faces (eyes about a
+third of the way down, mouth about 70 %, see :data:`tracking.face.train.CROP_LANDMARKS`).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import scipy.fft as sfft
+
+from capture.errors import FileFormatError, InputError, ShapeError
+from tracking.face.eigenfaces import EigenfaceModel, as_grey, laplacian, load_default
+
+__all__ = [
+    "Detection",
+    "window_stats",
+    "score_map",
+    "pyramid_scales",
+    "candidates",
+    "box_iou",
+    "match_detections",
+    "non_max_suppression",
+    "detect",
+    "detect_files",
+    "iter_detect_files",
+    "IMAGE_EXTENSIONS",
+    "DEFAULT_ANGLES",
+]
+
+#: In-plane rotations :func:`detect` searches by default, degrees: heads rolled (or seen rolled,
+#: as a turned and tilted head is) by up to about 15 degrees either way.
+DEFAULT_ANGLES = (-10.0, 0.0, 10.0)
+
+IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp")
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One detected face.
+
+    Attributes
+    ----------
+    box : (x, y, w, h) float, pixels (OpenCV ``Rect`` convention, see the module docstring)
+    score : float
+        The model's score of the window (higher is more face-like).
+    """
+
+    box: tuple[float, float, float, float]
+    score: float
+
+    @property
+    def centre(self) -> tuple[float, float]:
+        """Box centre (u, v) in pixel-centre coordinates (pixel (row i, column j) is at (j, i))."""
+        x, y, w, h = self.box
+        return (x + w / 2 - 0.5, y + h / 2 - 0.5)
+
+    def to_dict(self) -> dict:
+        """``{"box": [x, y, w, h], "score": s}`` with plain floats (JSON-able)."""
+        return {"box": [round(float(v), 2) for v in self.box], "score": round(float(self.score), 5)}
+
+
+# ----------------------------------------------------------------------------------------------
+# every window at once
+
+
+def _kernel_fft(model: EigenfaceModel, shape: tuple[int, int]):
+    """Conjugate FFTs of the correlation kernels at a padded image size (cached on the model).
+
+    Single precision, zero-sum: the eigenfaces and the mean face, the Laplacian eigenfaces and
+    mean. Double precision: the nuisance basis and the masks (they see the window's mean, where
+    single precision FFTs would lose the contrast of flat windows).
+    """
+    cache = model._fft_cache  # a per-model dict made by EigenfaceModel.__post_init__
+    key = ("fft", shape)
+    if key not in cache:
+        if len(cache) > 64:
+            cache.clear()
+        h, w = model.patch_shape
+        sp = model.intensity
+        k32 = np.concatenate([sp.basis, sp.mean[None]]).reshape(-1, h, w)
+        k64 = np.concatenate([model._Q.T, model.mask.reshape(1, -1).astype(np.float64)]).reshape(-1, h, w)
+        f32 = np.conj(sfft.rfft2(k32.astype(np.float32), s=shape, axes=(1, 2)))
+        f64 = np.conj(sfft.rfft2(k64, s=shape, axes=(1, 2)))
+        fl32 = fl64 = None
+        if model.laplacian is not None:
+            lp = model.laplacian
+            kl = np.concatenate([lp.basis, lp.mean[None]]).reshape(-1, h - 2, w - 2)
+            fl32 = np.conj(sfft.rfft2(kl.astype(np.float32), s=shape, axes=(1, 2)))
+            fl64 = np.conj(sfft.rfft2(model._lap_mask.astype(np.float64), s=shape))
+        cache[key] = (f32, f64, fl32, fl64)
+    return cache[key]
+
+
+def _raw_fft(model: EigenfaceModel, I: np.ndarray) -> tuple:
+    """Window correlations by FFT at every position (exact up to rounding)."""
+    h, w = model.patch_shape
+    H, W = I.shape
+    shape = (sfft.next_fast_len(H, real=True), sfft.next_fast_len(W, real=True))
+    f32, f64, fl32, fl64 = _kernel_fft(model, shape)
+    Ho, Wo = H - h + 1, W - w + 1
+
+    def corr(spec, kf):
+        return sfft.irfft2(spec * kf, s=shape, axes=(-2, -1))[..., :Ho, :Wo].astype(np.float64)
+
+    c = corr(sfft.rfft2(I.astype(np.float32), s=shape)[None], f32)  # (K + 1, Ho, Wo)
+    b = corr(sfft.rfft2(I, s=shape)[None], f64[:-1])  # nuisance projections (q, Ho, Wo)
+    s2 = corr(sfft.rfft2(I * I, s=shape), f64[-1])  # sum of I^2 over the mask
+    if model.laplacian is None:
+        return c, b, s2, None, None
+    Lw = laplacian(I[None])[0]  # (H-2, W-2); window (r, c) covers Lw[r:r+h-2, c:c+w-2]
+    cl = corr(sfft.rfft2(Lw.astype(np.float32), s=shape)[None], fl32)
+    el = corr(sfft.rfft2(Lw * Lw, s=shape), fl64)
+    return c, b, s2, cl, el
+
+
+def _torch_kernels(model: EigenfaceModel):
+    """Correlation kernels for :func:`_raw_torch` (cached on the model): (kernels, mask) for the
+    image and, with a Laplacian space, for its Laplacian."""
+    cache = model._fft_cache
+    if "torch" not in cache:
+        import torch
+
+        h, w = model.patch_shape
+        sp = model.intensity
+        ki = np.concatenate([sp.basis, sp.mean[None], model._Q.T]).reshape(-1, 1, h, w).astype(np.float32)
+        out = [torch.from_numpy(ki), torch.from_numpy(model.mask.astype(np.float32)[None, None])]
+        if model.laplacian is not None:
+            lp = model.laplacian
+            kl = np.concatenate([lp.basis, lp.mean[None]]).reshape(-1, 1, h - 2, w - 2).astype(np.float32)
+            out += [torch.from_numpy(kl), torch.from_numpy(model._lap_mask.astype(np.float32)[None, None])]
+        cache["torch"] = tuple(out)
+    return cache["torch"]
+
+
+def _raw_torch(model: EigenfaceModel, I: np.ndarray, stride: int) -> tuple:
+    """Window correlations by direct convolution (torch), on a grid of step ``stride``.
+
+    One convolution of the image with all kernels (eigenfaces, mean, nuisance basis) and one of
+    its square with the mask; the same for its Laplacian. Single precision is enough because a
+    direct convolution sums only the window's own pixels (and ``I`` has its mean removed).
+    """
+    import torch
+
+    kernels = _torch_kernels(model)
+    K = model.n_components
+    conv = torch.nn.functional.conv2d
+    with torch.no_grad():
+        t = torch.from_numpy(np.ascontiguousarray(I, dtype=np.float32))[None, None]
+        out = conv(t, kernels[0], stride=stride)[0].double().numpy()
+        s2 = conv(t * t, kernels[1], stride=stride)[0, 0].double().numpy()
+        c, b = out[: K + 1], out[K + 1 :]
+        if model.laplacian is None:
+            return c, b, s2, None, None
+        L = torch.from_numpy(np.ascontiguousarray(laplacian(I[None])[0], dtype=np.float32))[None, None]
+        cl = conv(L, kernels[2], stride=stride)[0].double().numpy()
+        el = conv(L * L, kernels[3], stride=stride)[0, 0].double().numpy()
+    return c, b, s2, cl, el
+
+
+def window_stats(model: EigenfaceModel, image, *, stride: int = 1, backend: str = "auto") -> tuple:
+    """The face-space statistics of every ``h x w`` window of a grey image, all at once.
+
+    Parameters
+    ----------
+    model : EigenfaceModel
+    image : (H, W) float grey values, H >= h, W >= w, finite
+    stride : int
+        Statistics of the windows whose top-left corner is on a grid of this step.
+    backend : {"auto", "fft", "torch"}
+        FFT correlations (every window) or direct convolutions with torch (fast with a stride);
+        "auto" takes FFTs for stride 1 and torch otherwise.
+
+    Returns
+    -------
+    y : (K, H', W') float64, intensity face-space coordinates; window ``[i, j]`` has its top-left
+        pixel at (row ``stride * i``, column ``stride * j``)
+    r : (H', W') float64, intensity residual energy DFFS^2
+    yl, rl, e : Laplacian coordinates (K_L, H', W'), residual (H', W') and energy
+        ``||lap(x_n)||^2`` (H', W'); None without a Laplacian space
+    ok : (H', W') bool, False where the window is too flat (its statistics are then meaningless)
+    """
+    I = np.asarray(image, dtype=np.float64)
+    I = I - I.mean()
+    stride = int(stride)
+    if stride < 1:
+        raise InputError(f"stride: expected a positive integer, got {stride}")
+    use_fft = backend == "fft" or (backend == "auto" and stride == 1)
+    if backend not in ("auto", "fft", "torch"):
+        raise InputError(f"backend: expected 'auto', 'fft' or 'torch', got {backend!r}")
+    if use_fft:
+        c, b, s2, cl, el = _raw_fft(model, I)
+        if stride > 1:
+            c, b, s2 = c[:, ::stride, ::stride], b[:, ::stride, ::stride], s2[::stride, ::stride]
+            if cl is not None:
+                cl, el = cl[:, ::stride, ::stride], el[::stride, ::stride]
+    else:
+        c, b, s2, cl, el = _raw_torch(model, I, stride)
+    K, nm = model.n_components, model.n_mask
+    r2 = s2 - np.sum(b**2, axis=0)
+    rms = np.sqrt(np.maximum(r2, 0.0) / nm)
+    ok = rms > max(model.min_std, 1e-12)
+    a = np.where(ok, 1.0 / np.where(ok, rms, 1.0), 0.0)
+    sp = model.intensity
+    # the eigenfaces and the mean face are orthogonal to the nuisance basis and zero outside the
+    # mask, so their dot product with the normalised window is the raw one divided by its RMS
+    y = c[:K] * a - (sp.basis @ sp.mean)[:, None, None]
+    r = np.maximum(nm - 2.0 * a * c[K] + float(sp.mean @ sp.mean) - np.sum(y**2, axis=0), 1e-12)
+    if model.laplacian is None:
+        return y, r, None, None, None, ok
+    lp = model.laplacian
+    KL = lp.n_components
+    # the 5-point Laplacian removes the plane, and inside the Laplacian mask its stencil reads
+    # only masked pixels: lap(x_n) = lap(I) / rms there
+    e = np.maximum(el * a * a, 1e-12)
+    yl = cl[:KL] * a - (lp.basis @ lp.mean)[:, None, None]
+    rl = np.maximum(e - 2.0 * a * cl[KL] + float(lp.mean @ lp.mean) - np.sum(yl**2, axis=0), 1e-12)
+    return y, r, yl, rl, e, ok
+
+
+def score_map(model: EigenfaceModel, image, *, stride: int = 1, backend: str = "auto") -> np.ndarray:
+    """:meth:`EigenfaceModel.score` of every ``h x w`` window of an image, all at once.
+
+    Correlations (no loop over windows); with ``stride=1`` and the FFT backend it agrees with
+    ``model.score`` of each window to rounding.
+
+    Parameters
+    ----------
+    model : EigenfaceModel
+    image : (H, W) grey values (see :func:`as_grey`), H >= h and W >= w, finite
+    stride, backend
+        See :func:`window_stats`.
+
+    Returns
+    -------
+    score : (H', W') float64; ``score[i, j]`` is the score of the window whose top-left pixel
+        is (row ``stride * i``, column ``stride * j``); ``-inf`` where the window is too flat.
+    """
+    I = as_grey(image, name="image")
+    h, w = model.patch_shape
+    if I.shape[0] < h or I.shape[1] < w:
+        raise ShapeError(f"image: {I.shape} is smaller than the model's window {model.patch_shape}")
+    if not np.all(np.isfinite(I)):
+        raise InputError("image: contains NaN or infinite values")
+    y, r, yl, rl, e, ok = window_stats(model, I, stride=stride, backend=backend)
+    if model.weights is None:
+        difs = np.tensordot(1.0 / model.intensity.eigenvalues, y**2, axes=1)
+        s = -(difs + r / model.intensity.rho) / model.n_mask
+    else:
+        s = model._combine(model._features(y, r, yl, rl, e))
+    s[~ok] = -np.inf
+    return s
+
+
+# ----------------------------------------------------------------------------------------------
+# the pyramid
+
+
+def pyramid_scales(
+    image_size: tuple[int, int],
+    patch_shape: tuple[int, int],
+    *,
+    min_size: float = 40.0,
+    max_size: float | None = None,
+    scale_step: float = 1.15,
+) -> list[float]:
+    """Shrink factors of the pyramid levels, largest first.
+
+    Parameters
+    ----------
+    image_size : (W, H) pixels
+    patch_shape : (h, w) of the model window
+    min_size, max_size : float, pixels
+        Smallest and largest face box width searched (default largest: the image's shorter side).
+    scale_step : float > 1
+        Ratio of face sizes between neighbouring levels.
+
+    Returns
+    -------
+    scales : list of float
+        Level ``k`` is the image resized by ``scales[k]``; a window there is a box of
+        ``patch_w / scales[k]`` pixels in the image.
+    """
+    W, H = (int(v) for v in image_size)
+    h, w = patch_shape
+    if not (scale_step > 1.0 and math.isfinite(scale_step)):
+        raise InputError(f"scale_step: expected a number > 1, got {scale_step}")
+    if not (min_size > 0 and math.isfinite(min_size)):
+        raise InputError(f"min_size: expected a positive number of pixels, got {min_size}")
+    biggest = min(float(W), H * w / h)  # the largest box whose window fits in the image
+    top = biggest if max_size is None else min(float(max_size), biggest)
+    out = []
+    size = float(min_size)
+    while size <= top * (1 + 1e-9):
+        out.append(w / size)
+        size *= scale_step
+    return out
+
+
+def _local_maxima(s: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray]:
+    """Rows and columns of 3 x 3 local maxima of a score map at or above threshold."""
+    f = np.where(np.isfinite(s), s, -np.inf).astype(np.float32)
+    dil = cv2.dilate(f, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=-np.inf)
+    r, c = np.nonzero((f >= threshold) & (f >= dil))
+    return r, c
+
+
+def _refine(model: EigenfaceModel, level: np.ndarray, r: np.ndarray, c: np.ndarray, step: int):
+    """Exact scores of the windows within ``step - 1`` pixels of coarse-grid candidates; the best each."""
+    h, w = model.patch_shape
+    H, W = level.shape
+    offs = np.arange(-(step - 1), step)
+    dr, dc = np.meshgrid(offs, offs, indexing="ij")
+    rr = np.clip(r[:, None] + dr.ravel()[None], 0, H - h)
+    cc = np.clip(c[:, None] + dc.ravel()[None], 0, W - w)
+    win = np.lib.stride_tricks.sliding_window_view(level, (h, w))
+    flat_r, flat_c = rr.ravel(), cc.ravel()
+    sc = np.empty(len(flat_r))
+    for i in range(0, len(flat_r), 8192):  # bounded memory: 8192 windows at a time
+        sc[i : i + 8192] = model.score(win[flat_r[i : i + 8192], flat_c[i : i + 8192]])
+    sc = sc.reshape(rr.shape)
+    sc = np.where(np.isnan(sc), -np.inf, sc)
+    best = np.argmax(sc, axis=1)
+    k = np.arange(len(r))
+    return rr[k, best], cc[k, best], sc[k, best]
+
+
+def candidates(
+    image,
+    model: EigenfaceModel,
+    threshold: float,
+    *,
+    min_size: float = 40.0,
+    max_size: float | None = None,
+    scale_step: float = 1.15,
+    stride: int = 2,
+    coarse_margin: float = 1.5,
+    angles: Sequence[float] = (0.0,),
+) -> tuple[np.ndarray, np.ndarray]:
+    """All local-maximum windows of the pyramid that score at least ``threshold`` (before NMS).
+
+    With ``stride`` 2 every level is first scored on a grid of step 2 (direct convolutions);
+    local maxima there within ``coarse_margin`` of the threshold are refined to the best window
+    within a pixel, scored exactly by :meth:`EigenfaceModel.score`. With ``stride`` 1 every
+    window is scored by FFT correlations.
+
+    Parameters
+    ----------
+    image : (H, W) grey or (H, W, 3|4) BGR(A) image (see :func:`~tracking.face.eigenfaces.as_grey`)
+    model : EigenfaceModel
+    threshold : float
+        Score threshold (``-inf`` keeps every local maximum).
+    min_size, max_size, scale_step
+        See :func:`pyramid_scales`.
+    stride : {1, 2}
+    coarse_margin : float, score units
+    angles : sequence of float, degrees
+        In-plane rotations searched: the image is also scanned rotated about its centre by each
+        angle (counter-clockwise), for heads rolled that way; boxes are mapped back (their
+        centre rotated back, their size kept).
+
+    Returns
+    -------
+    boxes : (N, 4) float64, (x, y, w, h) pixels
+    scores : (N,) float64
+    """
+    grey = as_grey(image, name="image")
+    if not np.all(np.isfinite(grey)):
+        raise InputError("image: contains NaN or infinite values; give a finite image")
+    H, W = grey.shape
+    centre = ((W - 1) / 2.0, (H - 1) / 2.0)
+    out_b, out_s = [], []
+    for a in angles:
+        a = float(a)
+        if not math.isfinite(a):
+            raise InputError(f"angles: expected finite degrees, got {a}")
+        g = grey
+        if a != 0.0:
+            M = cv2.getRotationMatrix2D(centre, a, 1.0)
+            g = cv2.warpAffine(grey, M, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        b, sc = _candidates_upright(g, model, threshold, min_size, max_size, scale_step, stride, coarse_margin)
+        if a != 0.0 and len(b):
+            Mi = cv2.getRotationMatrix2D(centre, -a, 1.0)
+            c = b[:, :2] + b[:, 2:] / 2 - 0.5  # pixel-centre coordinates of the box centres
+            c = c @ Mi[:, :2].T + Mi[:, 2]
+            b = np.concatenate([c + 0.5 - b[:, 2:] / 2, b[:, 2:]], axis=1)
+        out_b.append(b)
+        out_s.append(sc)
+    if not out_b:
+        return np.zeros((0, 4)), np.zeros(0)
+    return np.concatenate(out_b), np.concatenate(out_s)
+
+
+def _candidates_upright(grey, model, threshold, min_size, max_size, scale_step, stride, coarse_margin):
+    """:func:`candidates` without rotations."""
+    if int(stride) not in (1, 2):
+        raise InputError(f"stride: expected 1 or 2, got {stride}")
+    stride = int(stride)
+    H, W = grey.shape
+    h, w = model.patch_shape
+    boxes, scores = [], []
+    for s in pyramid_scales((W, H), model.patch_shape, min_size=min_size, max_size=max_size, scale_step=scale_step):
+        lw, lh = max(int(round(W * s)), w), max(int(round(H * s)), h)
+        level = grey if (lw, lh) == (W, H) else cv2.resize(grey, (lw, lh), interpolation=cv2.INTER_AREA)
+        sm = score_map(model, level, stride=stride)
+        if stride == 1:
+            r, c = _local_maxima(sm, threshold)
+            sc = sm[r, c]
+        else:
+            r, c = _local_maxima(sm, threshold - coarse_margin)
+            if len(r) == 0:
+                continue
+            r, c, sc = _refine(model, level.astype(np.float64), r * stride, c * stride, stride)
+            keep = sc >= threshold
+            r, c, sc = r[keep], c[keep], sc[keep]
+        if len(r) == 0:
+            continue
+        sx, sy = W / lw, H / lh  # image pixels per level pixel
+        b = np.stack([c * sx, r * sy, np.full(len(r), w * sx), np.full(len(r), h * sy)], axis=1)
+        boxes.append(b)
+        scores.append(sc)
+    if not boxes:
+        return np.zeros((0, 4)), np.zeros(0)
+    return np.concatenate(boxes), np.concatenate(scores)
+
+
+def box_iou(a, b) -> np.ndarray:
+    """Intersection over union of two sets of boxes.
+
+    Parameters
+    ----------
+    a : (N, 4) float64, (x, y, w, h)
+    b : (M, 4) float64
+
+    Returns
+    -------
+    iou : (N, M) float64
+    """
+    a = np.asarray(a, dtype=np.float64).reshape(-1, 4)
+    b = np.asarray(b, dtype=np.float64).reshape(-1, 4)
+    ix = np.clip(np.minimum(a[:, None, 0] + a[:, None, 2], b[None, :, 0] + b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0]), 0, None)
+    iy = np.clip(np.minimum(a[:, None, 1] + a[:, None, 3], b[None, :, 1] + b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1]), 0, None)
+    inter = ix * iy
+    union = (a[:, 2] * a[:, 3])[:, None] + (b[:, 2] * b[:, 3])[None, :] - inter
+    return inter / np.maximum(union, 1e-12)
+
+
+def match_detections(
+    boxes,
+    truth,
+    *,
+    centre_tol: float = 0.10,
+    size_range: tuple[float, float] = (0.7, 1.4),
+) -> tuple[np.ndarray, np.ndarray]:
+    """Which true faces are found, and which detections are false positives.
+
+    A detection finds a face when its centre is within ``centre_tol`` face widths of the face
+    box's centre and its width is within ``size_range`` times the face box's; each face is found
+    by at most one detection (the first in order, so pass detections best first). Every detection
+    that finds no face is a false positive.
+
+    Parameters
+    ----------
+    boxes : (N, 4) float64, (x, y, w, h) detections, best first
+    truth : (F, 4) float64, (x, y, w, h) true face boxes
+
+    Returns
+    -------
+    found : (F,) bool
+    false_positive : (N,) bool
+    """
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    t = np.asarray(truth, dtype=np.float64).reshape(-1, 4)
+    found = np.zeros(len(t), bool)
+    fp = np.ones(len(b), bool)
+    if len(b) == 0 or len(t) == 0:
+        return found, fp
+    cb = b[:, :2] + b[:, 2:] / 2
+    ct = t[:, :2] + t[:, 2:] / 2
+    dist = np.linalg.norm(cb[:, None, :] - ct[None, :, :], axis=2) / t[None, :, 2]
+    ratio = b[:, None, 2] / t[None, :, 2]
+    ok = (dist <= centre_tol) & (ratio >= size_range[0]) & (ratio <= size_range[1])
+    for i in range(len(b)):
+        cand = np.flatnonzero(ok[i] & ~found)
+        if len(cand):
+            found[cand[np.argmin(dist[i, cand])]] = True
+            fp[i] = False
+    return found, fp
+
+
+def non_max_suppression(boxes, scores, *, iou: float = 0.3, containment: float = 0.6, max_size_ratio: float = 2.5) -> np.ndarray:
+    """Greedy non-maximum suppression.
+
+    A box is dropped when a better-scoring kept box overlaps it with IoU above ``iou``, or, if
+    their widths differ by at most ``max_size_ratio``, covers more than ``containment`` of the
+    smaller of the two (a window on part of a face, or a face inside a slightly larger window;
+    a much larger window does not hide the faces inside it).
+
+    Parameters
+    ----------
+    boxes : (N, 4) float64, (x, y, w, h)
+    scores : (N,) float64
+    iou, containment : float in [0, 1]
+    max_size_ratio : float >= 1
+
+    Returns
+    -------
+    keep : (M,) int64, indices into ``boxes``, best score first
+    """
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    scores = np.asarray(scores, dtype=np.float64).reshape(-1)
+    if len(boxes) != len(scores):
+        raise ShapeError(f"non_max_suppression: {len(boxes)} boxes but {len(scores)} scores")
+    order = np.argsort(-scores, kind="stable")
+    order = order[np.isfinite(scores[order])]
+    keep: list[int] = []
+    alive = np.ones(len(order), bool)
+    b = boxes[order]
+    area = b[:, 2] * b[:, 3]
+    for i in range(len(order)):
+        if not alive[i]:
+            continue
+        keep.append(int(order[i]))
+        rest = np.nonzero(alive[i + 1 :])[0] + i + 1
+        if len(rest) == 0:
+            break
+        ix = np.clip(np.minimum(b[i, 0] + b[i, 2], b[rest, 0] + b[rest, 2]) - np.maximum(b[i, 0], b[rest, 0]), 0, None)
+        iy = np.clip(np.minimum(b[i, 1] + b[i, 3], b[rest, 1] + b[rest, 3]) - np.maximum(b[i, 1], b[rest, 1]), 0, None)
+        inter = ix * iy
+        u = inter / (area[i] + area[rest] - inter)
+        c = inter / np.minimum(area[i], area[rest])
+        ratio = np.maximum(b[i, 2], b[rest, 2]) / np.minimum(b[i, 2], b[rest, 2])
+        alive[rest[(u > iou) | ((c > containment) & (ratio <= max_size_ratio))]] = False
+    return np.array(keep, dtype=np.int64)
+
+
+def detect(
+    image,
+    model: EigenfaceModel | None = None,
+    *,
+    threshold: float | None = None,
+    min_size: float = 40.0,
+    max_size: float | None = None,
+    scale_step: float = 1.15,
+    nms_iou: float = 0.3,
+    max_detections: int | None = None,
+    stride: int = 2,
+    angles: Sequence[float] = DEFAULT_ANGLES,
+) -> list[Detection]:
+    """Find faces in an image.
+
+    Parameters
+    ----------
+    image : (H, W) grey, (H, W, 3) BGR or (H, W, 4) BGRA image; uint8, uint16 or float
+    model : EigenfaceModel, optional
+        Default :func:`~tracking.face.eigenfaces.load_default`.
+    threshold : float, optional
+        Score threshold; default the model's calibrated one.
+    min_size, max_size : float, pixels
+        Smallest and largest face box width searched (default largest: the image's shorter side).
+    scale_step : float > 1
+        Ratio between the face sizes of neighbouring pyramid levels.
+    nms_iou : float
+        Overlap above which the weaker of two boxes is dropped (see :func:`non_max_suppression`).
+    max_detections : int, optional
+        Keep at most this many (the best).
+    stride : {1, 2}
+        Coarse grid of the first pass (see :func:`candidates`); 1 scores every window.
+    angles : sequence of float, degrees
+        In-plane rotations searched (see :func:`candidates`); the shipped model's threshold is
+        calibrated with the default :data:`DEFAULT_ANGLES`, and ``(0,)`` is three times faster.
+
+    Returns
+    -------
+    detections : list of Detection, best score first (empty when the image is smaller than the
+        smallest face searched, or holds no face)
+
+    Raises
+    ------
+    ShapeError
+        An empty image, or one with an unsupported number of channels.
+    InputError
+        A non-finite image, or a model without a calibrated threshold and none given.
+    """
+    model = load_default() if model is None else model
+    grey = as_grey(image, name="image")
+    thr = model.threshold if threshold is None else float(threshold)
+    if math.isnan(thr):
+        raise InputError("detect: the model has no calibrated threshold; pass threshold= or calibrate the model")
+    boxes, scores = candidates(grey, model, thr, min_size=min_size, max_size=max_size, scale_step=scale_step, stride=stride,
+                               angles=angles)
+    keep = non_max_suppression(boxes, scores, iou=nms_iou)
+    if max_detections is not None:
+        keep = keep[: int(max_detections)]
+    return [Detection(tuple(float(v) for v in boxes[k]), float(scores[k])) for k in keep]
+
+
+def _read_image(path: Path) -> np.ndarray:
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise FileFormatError(path, "cannot read this image (missing, empty or not an image OpenCV can decode)")
+    if img.size == 0:
+        raise FileFormatError(path, "the image is empty")
+    return img
+
+
+def iter_detect_files(
+    paths: Iterable[str | os.PathLike],
+    model: EigenfaceModel | None = None,
+    *,
+    frame_step: int = 1,
+    max_frames: int | None = None,
+    progress: bool = False,
+    **detect_kwargs,
+) -> Iterator[dict]:
+    """Detect faces in image files and the frames of video files, one result at a time.
+
+    Parameters
+    ----------
+    paths : iterable of paths; videos are recognised by extension
+        (:data:`capture.video.VIDEO_EXTENSIONS`), everything else is read as an image.
+    model : EigenfaceModel, optional
+    frame_step : int
+        Use every ``frame_step``-th frame of videos.
+    max_frames : int, optional
+        Stop each video after this many frames used.
+    progress : bool
+        A progress bar on stderr per video.
+    **detect_kwargs
+        Passed to :func:`detect` (``threshold``, ``min_size``, ``max_size``, ``scale_step``, ...).
+
+    Yields
+    ------
+    result : dict
+        ``{"source": str(path), "frame": i, "video": bool, "detections": [{"box": [x, y, w, h],
+        "score": s}, ...]}`` per image (frame 0) or video frame, detections best first.
+
+    Raises
+    ------
+    FileFormatError
+        A missing or unreadable image or video (naming it); results already yielded stand.
+    """
+    from capture.video import VIDEO_EXTENSIONS, VideoReader
+
+    model = load_default() if model is None else model
+    step = max(int(frame_step), 1)
+    for p in paths:
+        path = Path(p)
+        if path.suffix.lower() not in VIDEO_EXTENSIONS:
+            dets = detect(_read_image(path), model, **detect_kwargs)
+            yield {"source": str(path), "frame": 0, "video": False, "detections": [d.to_dict() for d in dets]}
+            continue
+        if not path.is_file():
+            raise FileFormatError(path, "no such video file")
+        used = 0
+        with VideoReader(path) as reader:
+            bar = _progress_bar(progress, reader, path, step, max_frames)
+            try:
+                for i, frame in enumerate(reader):
+                    if i % step:
+                        continue
+                    dets = detect(frame, model, **detect_kwargs)
+                    yield {"source": str(path), "frame": i, "video": True, "detections": [d.to_dict() for d in dets]}
+                    used += 1
+                    if bar is not None:
+                        bar.advance(bar.task_ids[0])
+                    if max_frames is not None and used >= max_frames:
+                        break
+            finally:
+                if bar is not None:
+                    bar.stop()
+
+
+def _progress_bar(enabled: bool, reader, path: Path, step: int, max_frames: int | None):
+    if not enabled:
+        return None
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    n = reader.info.n_frames
+    total = None if not n else -(-int(n) // step)
+    if total is not None and max_frames is not None:
+        total = min(total, int(max_frames))
+    bar = Progress(TextColumn(f"faces in {path.name}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                   transient=True)
+    bar.start()
+    bar.add_task("detect", total=total)
+    return bar
+
+
+def detect_files(
+    paths: Iterable[str | os.PathLike],
+    model: EigenfaceModel | None = None,
+    *,
+    frame_step: int = 1,
+    max_frames: int | None = None,
+    **detect_kwargs,
+) -> list[dict]:
+    """Detect faces in image files and every frame of video files (see :func:`iter_detect_files`).
+
+    Returns
+    -------
+    results : list of dict
+        ``{"source": str(path), "frame": i, "detections": [{"box": [x, y, w, h], "score": s}, ...]}``
+        per image (frame 0) or video frame, detections best first: the JSON of
+        ``markerless detect faces --json``.
+    """
+    out = []
+    for r in iter_detect_files(paths, model, frame_step=frame_step, max_frames=max_frames, **detect_kwargs):
+        r.pop("video")
+        out.append(r)
+    return out

@@ -1,0 +1,895 @@
+"""Eigenfaces: face spaces from the SVD of contrast-normalised face crops, and a face score.
+
+A face crop of ``h x w`` pixels is a vector of ``D = h * w`` grey values. Before anything else it
+is *contrast-normalised*: the best-fitting brightness plane (``detrend="plane"``; the mean alone
+with ``detrend="mean"``) is removed and the rest is scaled to unit RMS, so the crop becomes a point
+``x_n`` with ``||x_n||^2 = D`` that does not depend on brightness, contrast or a linear lighting
+gradient across the crop (Turk & Pentland 1991; Sung & Poggio 1998 for the plane).
+
+Two face spaces are fitted by SVD to the normalised training crops:
+
+- the **intensity** face space: mean ``mu``, ``K`` eigenfaces (rows of ``basis``) and their
+  variances ``eigenvalues``;
+- optionally a **Laplacian** face space of the same kind on ``lap(x_n)``, the 5-point Laplacian of
+  the normalised crop on its ``(h-2) x (w-2)`` interior (the "edge" content: eyes, brows, nostrils,
+  lips), which no brightness plane changes.
+
+For each space a crop has coordinates ``y = basis @ (v - mean)``, a distance *in* face space
+``DIFS = sum_i y_i^2 / eigenvalues_i`` and a residual energy ``DFFS^2 = ||v - mean||^2 - ||y||^2``
+(distance *from* face space). The Moghaddam & Pentland (1997) maximum-likelihood score
+:meth:`EigenfaceModel.log_likelihood` combines them as ``-(DIFS + DFFS^2 / rho) / D`` with ``rho``
+the mean variance left outside the space.
+
+:meth:`EigenfaceModel.score` is that log-likelihood until the model is given **feature weights**
+(:class:`FeatureWeights`, fitted by :func:`tracking.face.train.fit_weights` on faces against
+face-free windows): then the score is a learned linear combination of the same DIFS and DFFS terms
+per component -- ``y_i / sqrt(lambda_i)``, its square, ``log(DFFS^2 / rho)`` and its square, for
+both spaces, and the Laplacian energy ``log(||lap(x_n)||^2 / D_L)`` and its square -- each clipped to
+the range seen on training faces. The ML score is the special case with weights
+``-1 / D`` on the squared intensity terms and ``-exp(.) / D`` on the residual; the learned weights
+keep its form and only re-balance it (they learn, for instance, that a window that is *too smooth*
+-- a small residual and little Laplacian energy -- is not a face, which the ML score gets backwards).
+Higher is more face-like. Crops whose detrended RMS is below ``min_std`` score ``-inf``; crops with
+NaN score NaN.
+
+Because normalisation is a projection and a scale, and the Laplacian is linear, every feature of
+*every* window of an image follows from correlations of the image (and of its Laplacian) with fixed
+kernels -- the eigenfaces, the mean faces, two ramps -- and three box sums:
+:func:`tracking.face.detect.score_map` computes them all at once (FFTs, or direct convolutions on a
+coarse grid), no loop over windows, and agrees with :meth:`EigenfaceModel.score` on every window;
+:func:`tracking.face.detect.detect` scans a pyramid of such maps. The learned score may also use
+products of the leading whitened coordinates (:attr:`EigenfaceModel.cross_components`), which
+follow from the same maps.
+
+Grey values: images and crops are converted by :func:`as_grey` (uint8 / 255, uint16 / 65535,
+float as given; colour is BGR or BGRA as OpenCV reads it).
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from capture.errors import FileFormatError, InputError, ShapeError
+from capture.jsonfile import atomic_path
+
+__all__ = [
+    "MODEL_FORMAT",
+    "MODEL_VERSION",
+    "DEFAULT_MODEL_PATH",
+    "EigenfaceModel",
+    "FaceSpace",
+    "FeatureWeights",
+    "as_grey",
+    "laplacian",
+    "as_crops",
+    "normalise",
+    "load_default",
+]
+
+MODEL_FORMAT = "markerless.eigenfaces"
+MODEL_VERSION = 1
+#: The shipped default model (see :mod:`tracking.face.train`).
+DEFAULT_MODEL_PATH = Path(__file__).resolve().parent / "data" / "eigenfaces_default.npz"
+
+_DETRENDS = ("mean", "plane")
+
+
+# ----------------------------------------------------------------------------------------------
+# input conversion
+
+
+def as_grey(image, *, name: str = "image") -> np.ndarray:
+    """Convert an image to one grey channel of float32 values (about 0..1).
+
+    Parameters
+    ----------
+    image : (H, W), (H, W, 1), (H, W, 3) BGR or (H, W, 4) BGRA array
+        uint8 (divided by 255), uint16 (by 65535), bool, or float (kept as is).
+    name : str
+        What to call the image in error messages.
+
+    Returns
+    -------
+    grey : (H, W) float32
+
+    Raises
+    ------
+    ShapeError
+        Wrong number of dimensions or channels, or an empty image.
+    InputError
+        An unsupported dtype.
+    """
+    a = np.asarray(image)
+    if a.ndim == 3 and a.shape[2] == 1:
+        a = a[:, :, 0]
+    if a.ndim not in (2, 3) or (a.ndim == 3 and a.shape[2] not in (3, 4)):
+        raise ShapeError(f"{name}: expected (H, W), (H, W, 3) BGR or (H, W, 4) BGRA, got shape {a.shape}")
+    if a.shape[0] == 0 or a.shape[1] == 0:
+        raise ShapeError(f"{name}: the image is empty (shape {a.shape})")
+    if a.dtype == np.uint8:
+        f = a.astype(np.float32) / 255.0
+    elif a.dtype == np.uint16:
+        f = a.astype(np.float32) / 65535.0
+    elif a.dtype == np.bool_:
+        f = a.astype(np.float32)
+    elif np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer):
+        f = a.astype(np.float32)
+    else:
+        raise InputError(f"{name}: unsupported dtype {a.dtype}; give uint8, uint16 or float grey values")
+    if f.ndim == 3:
+        f = np.ascontiguousarray(f[:, :, :3])
+        f = cv2.cvtColor(f, cv2.COLOR_BGR2GRAY)
+    return np.ascontiguousarray(f)
+
+
+def as_crops(crops, patch_shape: tuple[int, int] | None = None, *, name: str = "crops") -> np.ndarray:
+    """Bring face crops to an (N, h, w) float64 stack of grey values.
+
+    Parameters
+    ----------
+    crops : (N, h, w) grey or (N, h, w, 3|4) colour array, a single (h, w) grey crop, or a
+        sequence of crops (grey or colour) of any sizes.
+    patch_shape : (h, w), optional
+        Resize every crop to this size (cv2.INTER_AREA when shrinking, linear when enlarging).
+        Without it all crops must have the same size.
+    name : str
+        What to call the crops in error messages.
+
+    Returns
+    -------
+    stack : (N, h, w) float64
+    """
+    if isinstance(crops, np.ndarray):
+        if crops.ndim == 2:
+            items = [crops]
+        elif crops.ndim in (3, 4):
+            items = list(crops)
+        else:
+            raise ShapeError(f"{name}: expected (N, h, w) or (N, h, w, 3) crops, got shape {crops.shape}")
+    else:
+        items = list(crops)
+    if not items:
+        raise ShapeError(f"{name}: no crops given")
+    out = []
+    for i, c in enumerate(items):
+        g = as_grey(c, name=f"{name}[{i}]")
+        if patch_shape is not None and g.shape != tuple(patch_shape):
+            h, w = patch_shape
+            interp = cv2.INTER_AREA if g.shape[0] >= h and g.shape[1] >= w else cv2.INTER_LINEAR
+            g = cv2.resize(g, (w, h), interpolation=interp)
+        out.append(g)
+    shapes = {g.shape for g in out}
+    if len(shapes) != 1:
+        raise ShapeError(f"{name}: crops have different sizes {sorted(shapes)}; give patch_shape to resize them")
+    return np.stack(out).astype(np.float64)
+
+
+# ----------------------------------------------------------------------------------------------
+# normalisation
+
+
+def ellipse_mask(patch_shape: tuple[int, int], centre: tuple[float, float], axes: tuple[float, float]) -> np.ndarray:
+    """A filled ellipse of pixels, the part of a window a model looks at.
+
+    Parameters
+    ----------
+    patch_shape : (h, w)
+    centre : (u, v) pixels (pixel-centre coordinates)
+    axes : (a_u, a_v) half-axes in pixels
+
+    Returns
+    -------
+    mask : (h, w) bool
+    """
+    h, w = patch_shape
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    return ((xx - centre[0]) / axes[0]) ** 2 + ((yy - centre[1]) / axes[1]) ** 2 <= 1.0
+
+
+def _as_mask(mask, patch_shape: tuple[int, int]) -> np.ndarray:
+    if mask is None:
+        return np.ones(patch_shape, bool)
+    m = np.asarray(mask, dtype=bool)
+    if m.shape != tuple(patch_shape):
+        raise ShapeError(f"mask: expected shape {tuple(patch_shape)}, got {m.shape}")
+    if m.sum() < 9:
+        raise InputError("mask: fewer than 9 pixels selected")
+    return m
+
+
+def _nuisance(mask: np.ndarray, detrend: str) -> np.ndarray:
+    """Orthonormal basis (D, q) of what normalisation removes (the constant, and the two ramps),
+    zero outside the mask."""
+    h, w = mask.shape
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    cols = [np.ones(h * w)]
+    if detrend == "plane":
+        cols += [(xx - (w - 1) / 2).ravel(), (yy - (h - 1) / 2).ravel()]
+    B = np.stack(cols, axis=1) * mask.ravel()[:, None]
+    Q, R = np.linalg.qr(B)
+    return Q * np.sign(np.diag(R)) * mask.reshape(-1, 1)  # exactly 0 outside the mask
+
+
+def _laplacian_mask(mask: np.ndarray) -> np.ndarray:
+    """Interior pixels (h-2, w-2) whose 5-point stencil lies inside the mask."""
+    m = mask
+    return m[1:-1, 1:-1] & m[:-2, 1:-1] & m[2:, 1:-1] & m[1:-1, :-2] & m[1:-1, 2:]
+
+
+def normalise(patches, detrend: str = "plane", min_std: float = 0.0, mask=None) -> tuple[np.ndarray, np.ndarray]:
+    """Contrast-normalise patches: remove the mean (and brightness plane), scale to unit RMS.
+
+    Parameters
+    ----------
+    patches : (N, h, w) float64 grey values
+    detrend : {"plane", "mean"}
+    min_std : float, grey-value units
+        Patches whose detrended RMS is below this are marked invalid.
+    mask : (h, w) bool, optional
+        Pixels taken into account (default all); the others are set to 0.
+
+    Returns
+    -------
+    x : (N, D) float64, rows of squared norm ``mask.sum()`` (NaN rows for invalid / NaN patches)
+    rms : (N,) float64, RMS over the mask of the detrended patch before scaling (NaN for NaN patches)
+    """
+    p = np.asarray(patches, dtype=np.float64)
+    if p.ndim != 3:
+        raise ShapeError(f"patches: expected (N, h, w), got shape {p.shape}")
+    if detrend not in _DETRENDS:
+        raise InputError(f"detrend: expected one of {_DETRENDS}, got {detrend!r}")
+    N, h, w = p.shape
+    m = _as_mask(mask, (h, w))
+    Q = _nuisance(m, detrend)
+    X = p.reshape(N, h * w) * m.ravel()
+    X = X - (X @ Q) @ Q.T
+    rms = np.sqrt(np.einsum("nd,nd->n", X, X) / m.sum())
+    ok = rms > max(min_std, 1e-12)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        Xn = X / rms[:, None]
+    Xn[~ok] = np.nan
+    return Xn, rms
+
+
+def laplacian(patches) -> np.ndarray:
+    """5-point Laplacian of patches on their interior.
+
+    Parameters
+    ----------
+    patches : (N, h, w) float64
+
+    Returns
+    -------
+    lap : (N, h - 2, w - 2) float64, ``p[i-1,j] + p[i+1,j] + p[i,j-1] + p[i,j+1] - 4 p[i,j]``
+    """
+    p = np.asarray(patches, dtype=np.float64)
+    return p[:, :-2, 1:-1] + p[:, 2:, 1:-1] + p[:, 1:-1, :-2] + p[:, 1:-1, 2:] - 4.0 * p[:, 1:-1, 1:-1]
+
+
+# ----------------------------------------------------------------------------------------------
+# face spaces and feature weights
+
+
+def _ro(a, dtype=np.float64) -> np.ndarray:
+    b = np.array(a, dtype=dtype, copy=True)
+    b.setflags(write=False)
+    return b
+
+
+@dataclass(frozen=True, eq=False)
+class FaceSpace:
+    """A linear subspace model of vectors: mean, orthonormal basis, variances, residual variance.
+
+    Attributes
+    ----------
+    mean : (D,) float64
+    basis : (K, D) float64, orthonormal rows in order of decreasing variance
+    eigenvalues : (K,) float64, variance along each basis vector
+    rho : float, mean variance per dimension outside the subspace
+    """
+
+    mean: np.ndarray
+    basis: np.ndarray
+    eigenvalues: np.ndarray
+    rho: float
+
+    def __post_init__(self):
+        mean, basis, ev = _ro(self.mean), _ro(self.basis), _ro(self.eigenvalues)
+        if mean.ndim != 1:
+            raise ShapeError(f"FaceSpace.mean: expected (D,), got {mean.shape}")
+        if basis.ndim != 2 or basis.shape[1] != mean.shape[0] or basis.shape[0] < 1:
+            raise ShapeError(f"FaceSpace.basis: expected (K, {mean.shape[0]}) with K >= 1, got {basis.shape}")
+        if ev.shape != (basis.shape[0],):
+            raise ShapeError(f"FaceSpace.eigenvalues: expected ({basis.shape[0]},), got {ev.shape}")
+        if not (np.all(np.isfinite(ev)) and np.all(ev > 0)):
+            raise InputError("FaceSpace.eigenvalues: must be finite and positive")
+        if not (np.isfinite(self.rho) and self.rho > 0):
+            raise InputError(f"FaceSpace.rho: must be finite and positive, got {self.rho}")
+        object.__setattr__(self, "mean", mean)
+        object.__setattr__(self, "basis", basis)
+        object.__setattr__(self, "eigenvalues", ev)
+        object.__setattr__(self, "rho", float(self.rho))
+
+    @property
+    def n_components(self) -> int:
+        return int(self.basis.shape[0])
+
+    @classmethod
+    def fit(cls, X, *, n_components: int | None, explained_variance: float | None, d_eff: int, what: str) -> tuple["FaceSpace", dict]:
+        """SVD of centred rows ``X`` (N, D); ``d_eff`` dimensions share the left-out variance."""
+        mu = X.mean(axis=0)
+        Xc = X - mu
+        if len(X) < X.shape[1]:  # fewer samples than dimensions: eigenvectors of the Gram matrix
+            g, U = np.linalg.eigh(Xc @ Xc.T)
+            order = np.argsort(g)[::-1]
+            g, U = np.maximum(g[order], 0.0), U[:, order]
+            S = np.sqrt(g)
+            good = S > S[0] * 1e-9
+            S, Vt = S[good], (U[:, good].T @ Xc) / S[good, None]
+        else:
+            _, S, Vt = np.linalg.svd(Xc, full_matrices=False)
+        lam = S**2 / (len(X) - 1)
+        total = float(lam.sum())
+        rank = int(np.sum(lam > lam[0] * 1e-10))
+        if explained_variance is not None:
+            if not (0.0 < explained_variance <= 1.0):
+                raise InputError(f"explained_variance: expected a fraction in (0, 1], got {explained_variance}")
+            K = int(np.searchsorted(np.cumsum(lam) / total, explained_variance - 1e-12) + 1)
+        else:
+            K = int(n_components)
+        if K < 1 or K >= min(rank, d_eff):
+            raise InputError(f"{what}: need 1 <= n_components < {min(rank, d_eff)} (rank of the {len(X)} training crops), got {K}")
+        rho = float(lam[K:].sum() / (d_eff - K))
+        notes = {"explained_variance": float(lam[:K].sum() / total), "spectrum": [float(v) for v in lam[: min(len(lam), 40)]]}
+        return cls(mu, Vt[:K], lam[:K], rho), notes
+
+    def coordinates(self, v: np.ndarray) -> np.ndarray:
+        """``y = basis @ (v - mean)``: (N, D) -> (N, K)."""
+        return (v - self.mean) @ self.basis.T
+
+    def residual(self, v: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """``DFFS^2 = ||v - mean||^2 - ||y||^2``: (N,) float64, clamped at a tiny positive value."""
+        d = v - self.mean
+        return np.maximum(np.einsum("nd,nd->n", d, d) - np.einsum("nk,nk->n", y, y), 1e-12)
+
+
+@dataclass(frozen=True, eq=False)
+class FeatureWeights:
+    """A learned linear score over the model's DIFS/DFFS features.
+
+    ``score = sum_f weights[f] * (clip(phi_f, lo[f], hi[f]) - centre[f]) / scale[f] + bias``
+
+    Attributes
+    ----------
+    lo, hi : (F,) float64, clip range (the range of the feature on training faces, widened)
+    centre, scale : (F,) float64, standardisation
+    weights : (F,) float64
+    bias : float
+    """
+
+    lo: np.ndarray
+    hi: np.ndarray
+    centre: np.ndarray
+    scale: np.ndarray
+    weights: np.ndarray
+    bias: float
+
+    def __post_init__(self):
+        arrs = [_ro(getattr(self, k)) for k in ("lo", "hi", "centre", "scale", "weights")]
+        F = arrs[0].shape
+        if len(F) != 1 or any(a.shape != F for a in arrs):
+            raise ShapeError(f"FeatureWeights: lo, hi, centre, scale, weights must all be (F,), got {[a.shape for a in arrs]}")
+        if not all(np.all(np.isfinite(a)) for a in arrs) or not np.all(arrs[3] > 0) or not np.isfinite(self.bias):
+            raise InputError("FeatureWeights: values must be finite and scales positive")
+        for k, a in zip(("lo", "hi", "centre", "scale", "weights"), arrs):
+            object.__setattr__(self, k, a)
+        object.__setattr__(self, "bias", float(self.bias))
+
+    @property
+    def n_features(self) -> int:
+        return int(self.weights.shape[0])
+
+
+# ----------------------------------------------------------------------------------------------
+# the model
+
+
+@dataclass(frozen=True, eq=False)
+class EigenfaceModel:
+    """A face model: intensity (and Laplacian) face spaces on contrast-normalised crops, a score.
+
+    Attributes
+    ----------
+    patch_shape : (h, w) int
+        Crop size in pixels.
+    intensity : FaceSpace
+        On normalised crops (vectors of D = h * w, zero outside the mask).
+    laplacian : FaceSpace or None
+        On the Laplacian of normalised crops ((h - 2) * (w - 2), zero outside the interior of
+        the mask).
+    weights : FeatureWeights or None
+        Learned feature weights of :meth:`score` (None: the ML score of the intensity space).
+    detrend : {"plane", "mean"}
+        What normalisation removes before scaling.
+    min_std : float, grey-value units (0..1 for uint8 images / 255)
+        Windows whose detrended RMS is lower are too flat to tell and score ``-inf``.
+    threshold : float
+        Detection threshold on :meth:`score`; NaN when not calibrated.
+    info : mapping
+        Training notes (sources, counts, spectra, calibration); JSON-able.
+    mask : (h, w) bool or None
+        The pixels of a window the model looks at (None: all); e.g. an ellipse on the face, so
+        that the background around a head does not count.
+    cross_components : int
+        The learned score also sees the products ``z_i z_j`` (i < j) of the first this many
+        whitened coordinates of each face space: a full quadratic there instead of a diagonal one,
+        so it can model how face-free windows are spread inside the face space (0: none).
+    """
+
+    patch_shape: tuple[int, int]
+    intensity: FaceSpace
+    laplacian: FaceSpace | None = None
+    weights: FeatureWeights | None = None
+    detrend: str = "plane"
+    min_std: float = 0.035
+    threshold: float = float("nan")
+    info: Mapping[str, Any] = field(default_factory=dict)
+    mask: np.ndarray | None = None
+    cross_components: int = 0
+
+    def __post_init__(self):
+        h, w = (int(v) for v in self.patch_shape)
+        if h < 5 or w < 5:
+            raise ShapeError(f"patch_shape: expected at least 5 x 5, got {self.patch_shape}")
+        if self.intensity.mean.shape != (h * w,):
+            raise ShapeError(f"intensity: expected vectors of {h * w} = {h} x {w}, got {self.intensity.mean.shape}")
+        if self.laplacian is not None and self.laplacian.mean.shape != ((h - 2) * (w - 2),):
+            raise ShapeError(f"laplacian: expected vectors of {(h - 2) * (w - 2)}, got {self.laplacian.mean.shape}")
+        if self.detrend not in _DETRENDS:
+            raise InputError(f"detrend: expected one of {_DETRENDS}, got {self.detrend!r}")
+        if not (np.isfinite(self.min_std) and self.min_std >= 0):
+            raise InputError(f"min_std: expected a finite number >= 0, got {self.min_std}")
+        object.__setattr__(self, "patch_shape", (h, w))
+        mask = _as_mask(self.mask, (h, w)).copy()
+        mask.setflags(write=False)
+        object.__setattr__(self, "mask", mask)
+        object.__setattr__(self, "_Q", _nuisance(mask, self.detrend))
+        object.__setattr__(self, "_lap_mask", _laplacian_mask(mask))
+        object.__setattr__(self, "min_std", float(self.min_std))
+        nc = int(self.cross_components)
+        if nc < 0 or nc > self.intensity.n_components:
+            raise InputError(f"cross_components: expected 0..{self.intensity.n_components}, got {self.cross_components}")
+        object.__setattr__(self, "cross_components", nc)
+        object.__setattr__(self, "threshold", float(self.threshold))
+        object.__setattr__(self, "info", dict(self.info))
+        if self.weights is not None and self.weights.n_features != self.n_features:
+            raise ShapeError(f"weights: expected {self.n_features} features for this model, got {self.weights.n_features}")
+        object.__setattr__(self, "_fft_cache", {})
+
+    # ------------------------------------------------------------------ properties
+
+    @property
+    def n_components(self) -> int:
+        """K, the number of intensity eigenfaces."""
+        return self.intensity.n_components
+
+    @property
+    def n_laplacian_components(self) -> int:
+        """K_L, the number of Laplacian eigenfaces (0 without a Laplacian space)."""
+        return 0 if self.laplacian is None else self.laplacian.n_components
+
+    @property
+    def dim(self) -> int:
+        """D = h * w, the length of a crop vector."""
+        return int(self.patch_shape[0] * self.patch_shape[1])
+
+    @property
+    def n_mask(self) -> int:
+        """Pixels inside the mask: the squared norm of a normalised crop."""
+        return int(self.mask.sum())
+
+    @property
+    def n_features(self) -> int:
+        """Number of features of :meth:`features`."""
+        f = 2 * self.n_components + 2 + self._n_cross(self.n_components)
+        if self.laplacian is not None:
+            f += 2 * self.n_laplacian_components + 4 + self._n_cross(self.n_laplacian_components)
+        return f
+
+    def _n_cross(self, k: int) -> int:
+        c = min(self.cross_components, k)
+        return c * (c - 1) // 2
+
+    @property
+    def eigenfaces(self) -> np.ndarray:
+        """(K, h, w) float64: the intensity eigenfaces as images."""
+        return self.intensity.basis.reshape(self.n_components, *self.patch_shape)
+
+    @property
+    def mean_face(self) -> np.ndarray:
+        """(h, w) float64: the mean normalised face."""
+        return self.intensity.mean.reshape(self.patch_shape)
+
+    # ------------------------------------------------------------------ fitting
+
+    @classmethod
+    def fit(
+        cls,
+        crops,
+        *,
+        n_components: int | None = None,
+        explained_variance: float | None = None,
+        n_laplacian_components: int = 0,
+        detrend: str = "plane",
+        min_std: float = 0.035,
+        mask=None,
+        info: Mapping[str, Any] | None = None,
+    ) -> "EigenfaceModel":
+        """Fit the face spaces to aligned face crops by SVD (no feature weights, no threshold).
+
+        Parameters
+        ----------
+        crops : (N, h, w) grey or (N, h, w, 3) BGR crops (see :func:`as_crops`), N >= 3, all
+            aligned the same way.
+        n_components : int, optional
+            Intensity eigenfaces kept.
+        explained_variance : float in (0, 1], optional
+            Or keep the fewest intensity eigenfaces that explain this fraction of the variance.
+            Default (neither given): 5 components.
+        n_laplacian_components : int
+            Laplacian eigenfaces kept (0: no Laplacian space).
+        detrend : {"plane", "mean"}
+        min_std : float, grey-value units
+            Training crops flatter than this are dropped; stored for scoring.
+        mask : (h, w) bool, optional
+            The pixels of a crop the model uses (default all).
+        info : mapping, optional
+            Extra notes stored in the model.
+
+        Returns
+        -------
+        EigenfaceModel
+        """
+        X0 = as_crops(crops, name="crops")
+        N, h, w = X0.shape
+        if h < 5 or w < 5:
+            raise ShapeError(f"crops: expected crops of at least 5 x 5 pixels, got {h} x {w}")
+        if n_components is not None and explained_variance is not None:
+            raise InputError("give n_components or explained_variance, not both")
+        m = _as_mask(mask, (h, w))
+        X, rms = normalise(X0, detrend, min_std, m)
+        keep = np.all(np.isfinite(X), axis=1)
+        X = X[keep]
+        if len(X) < 3:
+            raise InputError(f"crops: need at least 3 crops with contrast above min_std={min_std}, got {len(X)} of {N}")
+        q = 3 if detrend == "plane" else 1
+        # normalised crops lie on a sphere in the (n_mask - q)-dimensional complement of the
+        # nuisance space: n_mask - q - 1 dimensions share the variance
+        d_eff = int(m.sum()) - q - 1
+        inten, notes_i = FaceSpace.fit(X, n_components=5 if (n_components is None and explained_variance is None) else n_components,
+                                       explained_variance=explained_variance, d_eff=d_eff, what="n_components")
+        lap, notes_l = None, {}
+        if n_laplacian_components:
+            L = (laplacian(X.reshape(-1, h, w)) * _laplacian_mask(m)).reshape(len(X), -1)
+            lap, notes_l = FaceSpace.fit(L, n_components=int(n_laplacian_components), explained_variance=None,
+                                         d_eff=min(int(_laplacian_mask(m).sum()), d_eff), what="n_laplacian_components")
+        notes = {
+            "n_training_crops": int(len(X)),
+            "n_dropped_flat": int(N - len(X)),
+            "intensity": notes_i,
+        }
+        if lap is not None:
+            notes["laplacian"] = notes_l
+        notes.update(dict(info or {}))
+        return cls((h, w), inten, lap, None, detrend, min_std, float("nan"), notes, None if mask is None else m)
+
+    def replace(self, **changes) -> "EigenfaceModel":
+        """A copy with some fields changed (``weights``, ``threshold``, ``info``, ...)."""
+        fields = {k: getattr(self, k) for k in ("patch_shape", "intensity", "laplacian", "weights", "detrend", "min_std", "threshold", "info", "mask", "cross_components")}
+        fields.update(changes)
+        return EigenfaceModel(**fields)
+
+    def with_threshold(self, threshold: float, **info) -> "EigenfaceModel":
+        """A copy with the detection threshold set and notes added to :attr:`info`."""
+        notes = dict(self.info)
+        notes.update(info)
+        return self.replace(threshold=float(threshold), info=notes)
+
+    # ------------------------------------------------------------------ per-patch
+
+    def _patches(self, patches) -> np.ndarray:
+        p = np.asarray(patches)
+        if p.ndim == 2 and p.shape == self.patch_shape:
+            p = p[None]
+        if p.ndim != 3 or p.shape[1:] != self.patch_shape:
+            raise ShapeError(f"patches: expected (N, {self.patch_shape[0]}, {self.patch_shape[1]}), got shape {p.shape}")
+        if p.dtype == np.uint8:
+            return p.astype(np.float64) / 255.0
+        if p.dtype == np.uint16:
+            return p.astype(np.float64) / 65535.0
+        if not (np.issubdtype(p.dtype, np.floating) or np.issubdtype(p.dtype, np.integer)):
+            raise InputError(f"patches: unsupported dtype {p.dtype}")
+        return p.astype(np.float64)
+
+    def normalise(self, patches) -> np.ndarray:
+        """Contrast-normalised patches.
+
+        Parameters
+        ----------
+        patches : (N, h, w) grey values (uint8 / 255, uint16 / 65535, float as is)
+
+        Returns
+        -------
+        x : (N, D) float64, rows of squared norm :attr:`n_mask` (0 outside the mask); NaN rows for
+            flat (RMS < min_std) or NaN patches
+        """
+        x, _ = normalise(self._patches(patches), self.detrend, self.min_std, self.mask)
+        return x
+
+    def project(self, patches) -> np.ndarray:
+        """Intensity face-space coordinates ``y = basis @ (x_n - mean)``.
+
+        Parameters
+        ----------
+        patches : (N, h, w) grey values
+
+        Returns
+        -------
+        y : (N, K) float64 (NaN rows for flat or NaN patches)
+        """
+        return self.intensity.coordinates(self.normalise(patches))
+
+    def reconstruct(self, coefficients) -> np.ndarray:
+        """Normalised patches from intensity face-space coordinates.
+
+        Parameters
+        ----------
+        coefficients : (N, K) float64
+
+        Returns
+        -------
+        x : (N, h, w) float64, normalised units
+        """
+        y = np.asarray(coefficients, dtype=np.float64)
+        if y.ndim != 2 or y.shape[1] != self.n_components:
+            raise ShapeError(f"coefficients: expected (N, {self.n_components}), got {y.shape}")
+        return (self.intensity.mean + y @ self.intensity.basis).reshape(len(y), *self.patch_shape)
+
+    def distances(self, patches) -> tuple[np.ndarray, np.ndarray]:
+        """Distance in and distance from the intensity face space.
+
+        Parameters
+        ----------
+        patches : (N, h, w) grey values
+
+        Returns
+        -------
+        difs : (N,) float64, ``sum_i y_i^2 / eigenvalues_i`` (squared Mahalanobis distance)
+        dffs : (N,) float64, residual norm ``||x_n - mean - basis.T y||`` (normalised units)
+        """
+        x = self.normalise(patches)
+        y = self.intensity.coordinates(x)
+        difs = np.sum(y**2 / self.intensity.eigenvalues, axis=1)
+        return difs, np.sqrt(self.intensity.residual(x, y))
+
+    def log_likelihood(self, patches) -> np.ndarray:
+        """The Moghaddam-Pentland ML score ``-(DIFS + DFFS^2 / rho) / D`` of the intensity space.
+
+        Parameters
+        ----------
+        patches : (N, h, w) grey values
+
+        Returns
+        -------
+        score : (N,) float64 (about -1 for a typical training face; -inf flat, NaN for NaN patches)
+        """
+        p = self._patches(patches)
+        difs, dffs = self.distances(p)
+        return self._finish(-(difs + dffs**2 / self.intensity.rho) / self.n_mask, p)
+
+    def _stats(self, x: np.ndarray) -> tuple:
+        """Per-patch statistics (y, r, yL, rL, e) of normalised rows x (N, D)."""
+        y = self.intensity.coordinates(x)
+        r = self.intensity.residual(x, y)
+        if self.laplacian is None:
+            return y.T, r, None, None, None
+        h, w = self.patch_shape
+        L = (laplacian(x.reshape(-1, h, w)) * self._lap_mask).reshape(len(x), -1)
+        yl = self.laplacian.coordinates(L)
+        rl = self.laplacian.residual(L, yl)
+        e = np.maximum(np.einsum("nd,nd->n", L, L), 1e-12)
+        return y.T, r, yl.T, rl, e
+
+    def _features(self, y, r, yl, rl, e) -> list[np.ndarray]:
+        """The feature list; y (K, ...) etc. with any trailing shape."""
+        sh = (-1,) + (1,) * (y.ndim - 1)
+        z = y / np.sqrt(self.intensity.eigenvalues).reshape(sh)
+        lr = np.log(r / self.intensity.rho)
+        feats = list(z) + list(z * z) + [lr, lr * lr] + _cross(z, self.cross_components)
+        if self.laplacian is not None:
+            zl = yl / np.sqrt(self.laplacian.eigenvalues).reshape(sh)
+            lrl = np.log(rl / self.laplacian.rho)
+            le = np.log(e / max(int(self._lap_mask.sum()), 1))
+            feats += list(zl) + list(zl * zl) + [lrl, lrl * lrl, le, le * le] + _cross(zl, self.cross_components)
+        return feats
+
+    def features(self, patches) -> np.ndarray:
+        """The DIFS/DFFS features the learned score combines (before clipping).
+
+        Parameters
+        ----------
+        patches : (N, h, w) grey values
+
+        Returns
+        -------
+        phi : (N, F) float64: ``z_i = y_i / sqrt(lambda_i)`` (K), ``z_i^2`` (K),
+            ``log(DFFS^2 / rho)`` and its square, the products ``z_i z_j`` (i < j < C, in row
+            order) for C = :attr:`cross_components`; with a Laplacian space the same for it, with
+            ``log(||lap(x_n)||^2 / D_L)`` and its square before its products. NaN rows for flat or
+            NaN patches.
+        """
+        x = self.normalise(patches)
+        return np.stack(self._features(*self._stats(x)), axis=1)
+
+    def _combine(self, feats: list[np.ndarray]) -> np.ndarray:
+        wts = self.weights
+        out = np.full(feats[0].shape, wts.bias)
+        for f, lo, hi, c, s, wt in zip(feats, wts.lo, wts.hi, wts.centre, wts.scale, wts.weights):
+            out += (wt / s) * (np.clip(f, lo, hi) - c)
+        return out
+
+    def _finish(self, s: np.ndarray, p: np.ndarray) -> np.ndarray:
+        nan = np.isnan(p).reshape(len(p), -1).any(axis=1)
+        s = np.where(np.isnan(s) & ~nan, -np.inf, s)
+        s[nan] = np.nan
+        return s
+
+    def score(self, patches) -> np.ndarray:
+        """How face-like each patch is; higher is more face-like.
+
+        The learned combination of DIFS and DFFS features when the model has :attr:`weights`,
+        else :meth:`log_likelihood`.
+
+        Parameters
+        ----------
+        patches : (N, h, w) grey values (a single (h, w) patch is accepted too)
+
+        Returns
+        -------
+        score : (N,) float64; ``-inf`` for patches too flat to normalise, NaN for patches with NaN
+        """
+        if self.weights is None:
+            return self.log_likelihood(patches)
+        p = self._patches(patches)
+        x, _ = normalise(p, self.detrend, self.min_std, self.mask)
+        return self._finish(self._combine(self._features(*self._stats(x))), p)
+
+    # ------------------------------------------------------------------ files
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the model as ``.npz`` (format ``markerless.eigenfaces`` v1), atomically.
+
+        Returns
+        -------
+        Path
+        """
+        path = Path(path)
+        arrays = {
+            "format": np.array(MODEL_FORMAT),
+            "version": np.array(MODEL_VERSION),
+            "patch_shape": np.array(self.patch_shape, np.int64),
+            "detrend": np.array(self.detrend),
+            "min_std": np.array(self.min_std),
+            "threshold": np.array(self.threshold),
+            "info": np.array(json.dumps(self.info, sort_keys=True)),
+            "mask": self.mask,
+            "cross_components": np.array(self.cross_components, np.int64),
+        }
+        for prefix, sp in (("intensity", self.intensity), ("laplacian", self.laplacian)):
+            if sp is not None:
+                for k in ("mean", "basis", "eigenvalues"):
+                    arrays[f"{prefix}_{k}"] = getattr(sp, k)
+                arrays[f"{prefix}_rho"] = np.array(sp.rho)
+        if self.weights is not None:
+            for k in ("lo", "hi", "centre", "scale", "weights"):
+                arrays[f"weights_{k}"] = getattr(self.weights, k)
+            arrays["weights_bias"] = np.array(self.weights.bias)
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as f:
+                np.savez_compressed(f, **arrays)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "EigenfaceModel":
+        """Read a model written by :meth:`save`.
+
+        Raises
+        ------
+        FileFormatError
+            Missing file, not an ``.npz`` of this format, another version, or a missing field.
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise FileFormatError(path, "no such eigenface model file; build one with `markerless train-eigenfaces`")
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                d = {k: z[k] for k in z.files}
+        except Exception as e:  # zipfile / pickle / value errors all mean "not our file"
+            raise FileFormatError(path, f"not a readable .npz eigenface model ({type(e).__name__}: {e})") from None
+        fmt = str(d["format"]) if "format" in d else ""
+        if fmt != MODEL_FORMAT:
+            raise FileFormatError(path, f"expected format {MODEL_FORMAT!r}, got {fmt or 'none'!r}", field="format")
+        try:
+            version = int(d["version"]) if "version" in d else None
+        except (TypeError, ValueError):
+            version = None
+        if version != MODEL_VERSION:
+            raise FileFormatError(
+                path,
+                f"model version {version} is not supported (this program reads version {MODEL_VERSION}); "
+                "rebuild it with `markerless train-eigenfaces`",
+                field="version",
+            )
+        for k in ("patch_shape", "detrend", "min_std", "threshold", "info", "intensity_mean", "intensity_basis", "intensity_eigenvalues", "intensity_rho"):
+            if k not in d:
+                raise FileFormatError(path, "missing field", field=k)
+        try:
+            def space(prefix):
+                if f"{prefix}_mean" not in d:
+                    return None
+                return FaceSpace(d[f"{prefix}_mean"], d[f"{prefix}_basis"], d[f"{prefix}_eigenvalues"], float(d[f"{prefix}_rho"]))
+
+            weights = None
+            if "weights_weights" in d:
+                weights = FeatureWeights(*(d[f"weights_{k}"] for k in ("lo", "hi", "centre", "scale", "weights")), float(d["weights_bias"]))
+            return cls(
+                patch_shape=tuple(int(v) for v in d["patch_shape"]),
+                intensity=space("intensity"),
+                laplacian=space("laplacian"),
+                weights=weights,
+                detrend=str(d["detrend"]),
+                min_std=float(d["min_std"]),
+                threshold=float(d["threshold"]),
+                info=json.loads(str(d["info"])),
+                mask=d["mask"].astype(bool) if "mask" in d else None,
+                cross_components=int(d["cross_components"]) if "cross_components" in d else 0,
+            )
+        except (InputError, ValueError, KeyError, TypeError) as e:
+            raise FileFormatError(path, f"inconsistent model: {e}") from None
+
+
+def _cross(z, c: int) -> list[np.ndarray]:
+    """Products z[i] * z[j] for i < j < c (row order)."""
+    c = min(int(c), len(z))
+    return [z[i] * z[j] for i in range(c) for j in range(i + 1, c)]
+
+
+@functools.lru_cache(maxsize=2)
+def _load_default_cached(path: str, mtime: float) -> EigenfaceModel:
+    return EigenfaceModel.load(path)
+
+
+def load_default() -> EigenfaceModel:
+    """The shipped default model (``tracking/face/data/eigenfaces_default.npz``).
+
+    Trained on scikit-image's ``data.lfw_subset()`` faces 0-69 plus rendered Candide-3 faces, with
+    feature weights fitted against face-free windows and a detection threshold calibrated on other
+    face-free images (see :mod:`tracking.face.train`).
+
+    Raises
+    ------
+    FileFormatError
+        The file is missing or of another version (rebuild with ``markerless train-eigenfaces``).
+    """
+    if not DEFAULT_MODEL_PATH.is_file():
+        raise FileFormatError(DEFAULT_MODEL_PATH, "the default eigenface model is missing; build it with `markerless train-eigenfaces`")
+    return _load_default_cached(str(DEFAULT_MODEL_PATH), DEFAULT_MODEL_PATH.stat().st_mtime)
