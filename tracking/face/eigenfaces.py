@@ -58,6 +58,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from capture.arrays import readonly
 from capture.errors import FileFormatError, InputError, ShapeError
 from capture.jsonfile import atomic_path
 
@@ -279,12 +280,6 @@ def laplacian(patches) -> np.ndarray:
 # face spaces and feature weights
 
 
-def _ro(a, dtype=np.float64) -> np.ndarray:
-    b = np.array(a, dtype=dtype, copy=True)
-    b.setflags(write=False)
-    return b
-
-
 @dataclass(frozen=True, eq=False)
 class FaceSpace:
     """A linear subspace model of vectors: mean, orthonormal basis, variances, residual variance.
@@ -303,7 +298,7 @@ class FaceSpace:
     rho: float
 
     def __post_init__(self):
-        mean, basis, ev = _ro(self.mean), _ro(self.basis), _ro(self.eigenvalues)
+        mean, basis, ev = readonly(self.mean), readonly(self.basis), readonly(self.eigenvalues)
         if mean.ndim != 1:
             raise ShapeError(f"FaceSpace.mean: expected (D,), got {mean.shape}")
         if basis.ndim != 2 or basis.shape[1] != mean.shape[0] or basis.shape[0] < 1:
@@ -384,7 +379,7 @@ class FeatureWeights:
     bias: float
 
     def __post_init__(self):
-        arrs = [_ro(getattr(self, k)) for k in ("lo", "hi", "centre", "scale", "weights")]
+        arrs = [readonly(getattr(self, k)) for k in ("lo", "hi", "centre", "scale", "weights")]
         F = arrs[0].shape
         if len(F) != 1 or any(a.shape != F for a in arrs):
             raise ShapeError(f"FeatureWeights: lo, hi, centre, scale, weights must all be (F,), got {[a.shape for a in arrs]}")
