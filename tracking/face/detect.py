@@ -38,6 +38,7 @@ __all__ = [
     "window_stats",
     "score_map",
     "pyramid_scales",
+    "pyramid_levels",
     "candidates",
     "box_iou",
     "match_detections",
@@ -318,6 +319,27 @@ def pyramid_scales(
     return out
 
 
+def pyramid_levels(grey: np.ndarray, patch_shape: tuple[int, int], *, min_size: float = 40.0,
+                   max_size: float | None = None, scale_step: float = 1.15) -> Iterator[np.ndarray]:
+    """The pyramid levels of a grey image, largest first (see :func:`pyramid_scales`).
+
+    Parameters
+    ----------
+    grey : (H, W) float grey image
+    patch_shape : (h, w) of the model window
+
+    Yields
+    ------
+    level : (H', W') float, the image shrunk by area averaging (the image itself at scale 1); a
+        window at level pixel (r, c) is the box ``(c W / W', r H / H', w W / W', h H / H')``
+    """
+    H, W = grey.shape
+    h, w = patch_shape
+    for s in pyramid_scales((W, H), patch_shape, min_size=min_size, max_size=max_size, scale_step=scale_step):
+        lw, lh = max(int(round(W * s)), w), max(int(round(H * s)), h)
+        yield grey if (lw, lh) == (W, H) else cv2.resize(grey, (lw, lh), interpolation=cv2.INTER_AREA)
+
+
 def _local_maxima(s: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray]:
     """Rows and columns of 3 x 3 local maxima of a score map at or above threshold."""
     f = np.where(np.isfinite(s), s, -np.inf).astype(np.float32)
@@ -420,9 +442,8 @@ def _candidates_upright(grey, model, threshold, min_size, max_size, scale_step, 
     H, W = grey.shape
     h, w = model.patch_shape
     boxes, scores = [], []
-    for s in pyramid_scales((W, H), model.patch_shape, min_size=min_size, max_size=max_size, scale_step=scale_step):
-        lw, lh = max(int(round(W * s)), w), max(int(round(H * s)), h)
-        level = grey if (lw, lh) == (W, H) else cv2.resize(grey, (lw, lh), interpolation=cv2.INTER_AREA)
+    for level in pyramid_levels(grey, model.patch_shape, min_size=min_size, max_size=max_size, scale_step=scale_step):
+        lh, lw = level.shape
         sm = score_map(model, level, stride=stride)
         if stride == 1:
             r, c = _local_maxima(sm, threshold)

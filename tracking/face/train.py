@@ -40,7 +40,7 @@ from tracking.face.detect import (
     candidates,
     match_detections,
     non_max_suppression,
-    pyramid_scales,
+    pyramid_levels,
     window_stats,
 )
 from tracking.face.eigenfaces import DEFAULT_MODEL_PATH, EigenfaceModel, FeatureWeights, as_crops, as_grey, ellipse_mask
@@ -489,14 +489,6 @@ def jitter_crops(crops, copies: int = 2, seed: int = 0, *, shift_px: float = 1.0
     return np.stack(out) if out else np.zeros((0, h, w))
 
 
-def _pyramid_levels(grey: np.ndarray, model: EigenfaceModel, min_size: float, scale_step: float):
-    H, W = grey.shape
-    h, w = model.patch_shape
-    for s in pyramid_scales((W, H), model.patch_shape, min_size=min_size, scale_step=scale_step):
-        lw, lh = max(int(round(W * s)), w), max(int(round(H * s)), h)
-        yield grey if (lw, lh) == (W, H) else cv2.resize(grey, (lw, lh), interpolation=cv2.INTER_AREA)
-
-
 def _window_features(model: EigenfaceModel, level: np.ndarray, truth_level: np.ndarray | None = None):
     """Feature list over all windows of a level, and the mask of usable negative windows (not
     too flat, and not on a known face: centre within 10 % of its width, width within 0.8-1.25)."""
@@ -599,7 +591,7 @@ def fit_weights(
     levels = []
     for i, item in enumerate(mining_images):
         g, truth = _scene(item, i)
-        for lv in _pyramid_levels(g, model, min_size, scale_step):
+        for lv in pyramid_levels(g, model.patch_shape, min_size=min_size, scale_step=scale_step):
             sx, sy = lv.shape[1] / g.shape[1], lv.shape[0] / g.shape[0]
             levels.append((lv, truth * np.array([sx, sy, sx, sy])))
     neg = []
