@@ -7,6 +7,10 @@ continuous, with real foot contacts and mocap noise) to 10,000 frames. Each row 
 and :func:`retarget.gltf_write.write_glb` (keyframe reduction at 0.1 deg / 0.1 mm, LINEAR) onto a
 target built beforehand (its build time is reported apart). Without the real data a procedural
 walk of the same length is used.
+
+A second table: the rotation keys key reduction keeps on each CMU file's own skeleton at the
+default 0.1 degree (LINEAR), beside the floor no LINEAR curve within that bound can go under
+(:func:`retarget.keyframes.linear_key_floor`): how much of the remaining gap is the data's jitter.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 TITLE = "Retarget + write .glb"
+KEYS_TITLE = "Rotation keys at 0.1 deg (LINEAR) on the CMU files, own skeleton"
 DATA = ROOT / ".." / "shared" / "data-real"
 N_FRAMES = 10_000
 
@@ -91,7 +96,28 @@ def run() -> dict:
                 "target build s": b_s, "IK frames": res.ik["frames"], "key ratio": rep["key_ratio"],
                 "MB": rep["bytes"] / 1e6,
             })
-    return {TITLE: rows}
+    return {TITLE: rows, KEYS_TITLE: key_rows()}
+
+
+def key_rows() -> list[dict]:
+    from retarget.bvh import read_bvh
+    from retarget.keyframes import ReductionBounds, linear_key_floor, reduce_channel
+
+    tol = ReductionBounds().tolerance("rotation")
+    rows = []
+    for path in sorted((DATA / "motion").glob("cmu_*.bvh")):
+        m = read_bvh(path)
+        t = m.times_s()
+        kept = floor = total = 0
+        for j in range(m.n_joints):
+            if m.skeleton.end_sites[j]:
+                continue
+            kept += reduce_channel(t, m.rotations_xyzw[:, j], "rotation", tol).n_keys
+            floor += linear_key_floor(t, m.rotations_xyzw[:, j], tol, "rotation")
+            total += m.n_frames
+        rows.append({"file": path.name, "frames": m.n_frames, "channels": total // max(m.n_frames, 1),
+                     "kept %": 100.0 * kept / total, "floor %": 100.0 * floor / total})
+    return rows
 
 
 if __name__ == "__main__":

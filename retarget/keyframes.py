@@ -31,7 +31,8 @@ import numpy as np
 from capture.errors import InputError, ShapeError
 from tracking.body import quaternion as qn
 
-__all__ = ["ReductionBounds", "ReducedChannel", "KINDS", "hemisphere_continuous", "reduce_channel", "channel_error", "evaluate"]
+__all__ = ["ReductionBounds", "ReducedChannel", "KINDS", "hemisphere_continuous", "reduce_channel", "channel_error", "evaluate",
+           "linear_key_floor"]
 
 KINDS = ("rotation", "translation", "scale", "weights")
 
@@ -348,3 +349,95 @@ def reduce_channel(times, values, kind: str, tolerance: float, *, interpolation:
     else:
         out = v32[kept]
     return ReducedChannel(t32[kept], out, interpolation, kept.astype(np.int64), max_err)
+
+
+def _clip_polygon(poly: list, c0: float, c1: float, rhs: float) -> list:
+    """Sutherland-Hodgman: the part of a convex polygon [(a, b), ...] with c0 a + c1 b <= rhs."""
+    out = []
+    n = len(poly)
+    for k in range(n):
+        p, q = poly[k], poly[(k + 1) % n]
+        fp = c0 * p[0] + c1 * p[1] - rhs
+        fq = c0 * q[0] + c1 * q[1] - rhs
+        if fp <= 0:
+            out.append(p)
+        if (fp < 0 < fq) or (fq < 0 < fp):
+            s = fp / (fp - fq)
+            out.append((p[0] + s * (q[0] - p[0]), p[1] + s * (q[1] - p[1])))
+    return out
+
+
+def linear_key_floor(times, values, tolerance: float, kind: str = "translation") -> int:
+    """A lower bound on the keys of *any* LINEAR curve within ``tolerance`` of a channel.
+
+    A continuous piecewise-linear curve with k keys (at any times, with any values, not only the
+    samples') has k - 1 pieces, so its samples split into at most k - 1 runs of consecutive
+    samples that each lie within the tolerance of one straight line. The fewest such runs, g, is
+    found greedily (a run grows while, for every component, the lines within the tolerance band
+    of its samples form a non-empty convex set in (offset, slope)), and k >= g + 1. For a
+    component-wise band this is exact: a vector within ``tolerance`` (Euclidean) is within it in
+    each component. Rotations are taken as rotation vectors relative to each run's first sample,
+    in which slerp is a straight line and the angle is the Euclidean distance to first order in
+    the run's extent (a first-order floor). :func:`reduce_channel` keeps samples as keys, so it
+    needs at least as many; the floor says how far any reduction could go on noisy data.
+
+    Parameters
+    ----------
+    times : (K,) float64, seconds, strictly increasing
+    values : (K,) or (K, n) float64; (K, 4) xyzw unit quaternions for ``kind="rotation"``
+    tolerance : float, the channel's unit (radians for rotations), >= 0
+    kind : str
+        ``rotation``, or anything else for plain components.
+
+    Returns
+    -------
+    int, at least 1 (2 for K >= 2)
+    """
+    t = np.asarray(times, dtype=np.float64)
+    y = np.asarray(values, dtype=np.float64)
+    if y.ndim == 1:
+        y = y[:, None]
+    if t.ndim != 1 or y.ndim != 2 or len(y) != len(t):
+        raise ShapeError(f"linear_key_floor: times (K,) and values (K,) or (K, n) of one length, got {t.shape} and {y.shape}")
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(y))):
+        raise InputError("linear_key_floor: times and values must be finite")
+    if len(t) > 1 and np.any(np.diff(t) <= 0):
+        raise InputError("linear_key_floor: times must be strictly increasing")
+    if not (np.isfinite(tolerance) and tolerance >= 0):
+        raise InputError(f"linear_key_floor: tolerance must be a non-negative number, got {tolerance!r}")
+    rotation = kind == "rotation"
+    if rotation:
+        if y.shape[1] != 4:
+            raise ShapeError(f"linear_key_floor: rotations must be (K, 4) xyzw quaternions, got {y.shape}")
+        y = hemisphere_continuous(y)
+    n = len(t)
+    if n <= 1:
+        return n
+    span = max(float(t[-1] - t[0]), 1e-12)
+    runs, i = 0, 0
+    while i < n:
+        t0 = t[i]
+        if rotation:
+            axis, angle = qn.quat_to_axis_angle(qn.quat_mul(qn.quat_conj(np.broadcast_to(y[i], y[i:].shape)), y[i:]))
+            comp = axis * angle[:, None]
+        else:
+            comp = y[i:]
+        big = 1e6 * (float(np.abs(comp).max()) + tolerance + 1.0)
+        polys = [[(-big, -big), (big, -big), (big, big), (-big, big)] for _ in range(comp.shape[1])]
+        j = i
+        while j < n:
+            dt = (t[j] - t0) / span  # slopes per clip span keep the polygons well scaled
+            nxt = []
+            for c, poly in enumerate(polys):
+                v = comp[j - i, c]
+                poly = _clip_polygon(poly, 1.0, dt, v + tolerance)
+                poly = _clip_polygon(poly, -1.0, -dt, -(v - tolerance)) if poly else poly
+                if not poly:
+                    break
+                nxt.append(poly)
+            if len(nxt) < len(polys):
+                break
+            polys, j = nxt, j + 1
+        runs += 1
+        i = j
+    return runs + 1

@@ -8,7 +8,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from capture.errors import InputError
-from retarget.keyframes import ReductionBounds, channel_error, evaluate, hemisphere_continuous, reduce_channel
+from retarget.keyframes import (
+    ReductionBounds,
+    channel_error,
+    evaluate,
+    hemisphere_continuous,
+    linear_key_floor,
+    reduce_channel,
+)
 from tracking.body import quaternion as qn
 
 
@@ -79,7 +86,10 @@ def test_reduction_on_the_cmu_files(data_real):
 
     The CMU data jitters by 0.1-0.5 degree from frame to frame (more than the 0.1 degree bound), so
     its moving joints keep most keys; the ratio over the whole file (142 joints, fingers and face
-    bones mostly still) is printed and checked to stay below a half.
+    bones mostly still) is printed and checked to stay below a half. Beside it, the floor no
+    LINEAR curve within the bound can go under (:func:`linear_key_floor`, keys anywhere with any
+    values): 19.0 %, 20.9 % and 16.0 % of the keys, so issue 6's "at most 20 %" cannot hold on
+    02_03 at 0.1 degree.
     """
     from retarget.bvh import read_bvh
 
@@ -90,13 +100,49 @@ def test_reduction_on_the_cmu_files(data_real):
             pytest.skip(f"{p} missing")
         m = read_bvh(p)
         t = m.times_s()
-        kept = total = 0
+        kept = total = floor = 0
         for j in range(m.n_joints):
             if m.skeleton.end_sites[j]:
                 continue
             r = reduce_channel(t, m.rotations_xyzw[:, j], "rotation", tol)
             assert channel_error("rotation", evaluate(r, "rotation", t.astype(np.float32)), m.rotations_xyzw[:, j]).max() <= tol * (1 + 1e-9)
+            f = linear_key_floor(t, m.rotations_xyzw[:, j], tol, "rotation")
+            assert f <= r.n_keys
             kept += r.n_keys
+            floor += f
             total += m.n_frames
-        print(f"{name}: {kept}/{total} rotation keys kept ({kept / total:.1%})")
+        print(f"{name}: {kept}/{total} rotation keys kept ({kept / total:.1%}); floor for any LINEAR curve {floor / total:.1%}")
         assert kept / total < 0.5
+        assert 0.1 < floor / total < kept / total
+        if name == "cmu_iclone_002_03.bvh":
+            assert floor / total > 0.20
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 10**6), st.integers(2, 300), st.sampled_from([0.0, 1e-4, 3e-3]))
+def test_key_floor_never_exceeds_a_valid_reduction(seed, F, noise):
+    """The floor is a lower bound: every reduction within the bound keeps at least that many keys."""
+    t, v = _curve("translation", seed, F, noise)
+    tol = ReductionBounds().tolerance("translation")
+    for c in range(3):  # one component: the reduction's error is then exactly the component's
+        r = reduce_channel(t, v[:, c : c + 1], "translation", tol)
+        assert 2 <= linear_key_floor(t, v[:, c], tol) <= r.n_keys
+
+
+def test_key_floor_on_known_curves():
+    t = np.arange(301) / 60.0
+    knots = [0, 40, 120, 200, 300]
+    y = np.interp(np.arange(301), knots, [0.0, 1.0, -0.5, 0.25, 2.0])
+    assert linear_key_floor(t, y, 1e-6) == 5  # exact: one run per piece
+    assert linear_key_floor(t, 3.0 * t + 1.0, 1e-9) == 2
+    # white noise of 10x the tolerance: almost every sample needs its own key
+    noise = np.random.default_rng(0).normal(0, 1.0, 301)
+    assert linear_key_floor(t, noise, 0.1) > 0.45 * 301
+    # a slow rotation (slerp is straight in rotation vectors): two keys
+    q = qn.quat_from_axis_angle([0, 0, 1], np.linspace(0, 1.0, 301))
+    assert linear_key_floor(t, q, np.deg2rad(0.01), "rotation") == 2
+    assert linear_key_floor(t[:1], y[:1], 0.1) == 1
+    with pytest.raises(InputError):
+        linear_key_floor(t[::-1], y, 0.1)
+    with pytest.raises(InputError):
+        linear_key_floor(t, y, -1.0)
