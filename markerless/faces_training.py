@@ -14,7 +14,11 @@ come from, with :mod:`markerless.synthetic.face` and :mod:`markerless.synthetic.
 - :func:`clutter_background` makes face-free cluttered backgrounds (calibration negatives and
   scene backgrounds, drawn from disjoint seeds);
 - :func:`train_default_model` is what ``markerless train-eigenfaces`` runs: render the Candide
-  crops and backgrounds and call :func:`tracking.face.train.train_default`.
+  crops and backgrounds and call :func:`tracking.face.train.train_default`. Its people are spread
+  evenly over skin tones (:func:`balanced_identities`), the backgrounds behind them and in the
+  weight-learning and threshold frames are relit brighter and darker (:func:`relight_background`),
+  and both frame sets include face-free views of the takes' room (:func:`room_frame`: tiled
+  floors and posters were the takes' false positives).
 
 World frame: Y up; the head looks along +Z towards a camera on the +Z axis looking back at the
 origin (:func:`markerless.synthetic.virtual_rig.look_at`). Head rotation
@@ -57,6 +61,11 @@ __all__ = [
     "render_scene",
     "scene_background",
     "training_frames",
+    "room_frame",
+    "relight_background",
+    "balanced_identities",
+    "TRAIN_SKIN_TONE_BINS",
+    "TRAIN_BACKGROUND_GAIN",
     "train_default_model",
     "truth_face_boxes",
 ]
@@ -299,6 +308,7 @@ def render_training_crops(
     lighting: str = "varied",
     background: str = "mixed",
     patch_shape: tuple[int, int] = PATCH_SHAPE,
+    background_gain: tuple[float, float] | None = None,
 ) -> np.ndarray:
     """Aligned 25 x 25 grey crops of rendered Candide faces (random identities, poses, lights).
 
@@ -321,6 +331,9 @@ def render_training_crops(
         See :func:`scene_background`.
     patch_shape : (h, w)
         Crop size (aligned like the 25 x 25 crops, scaled).
+    background_gain : (lo, hi), optional
+        Each render's background is made brighter or darker by a gain drawn log-uniformly from
+        this range (:func:`relight_background`); None keeps the backgrounds as drawn.
 
     Returns
     -------
@@ -328,7 +341,8 @@ def render_training_crops(
     """
     return _render_set(n, seed, 0, identities=identities, n_identities=n_identities, max_yaw_deg=max_yaw_deg,
                        max_pitch_deg=max_pitch_deg, max_roll_deg=max_roll_deg, expressions=expressions,
-                       lighting=lighting, background=background, patch_shape=patch_shape)[0]
+                       lighting=lighting, background=background, patch_shape=patch_shape,
+                       background_gain=background_gain)[0]
 
 
 def render_training_set(n: int, seed: int = 0, *, near_misses_per_face: int = 2, n_identities: int = 40,
@@ -374,7 +388,7 @@ def _near_miss(lm: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 def _render_set(n, seed, near, *, identities=None, n_identities=40, max_yaw_deg=25.0, max_pitch_deg=15.0,
                 max_roll_deg=10.0, expressions=True, lighting="varied", background="mixed", patch_shape=PATCH_SHAPE,
-                aligned=True):
+                aligned=True, background_gain=None):
     if n < 1:
         raise InputError(f"render_training_crops: n must be >= 1, got {n}")
     rng = np.random.default_rng([int(seed), 0xC40])
@@ -390,6 +404,8 @@ def _render_set(n, seed, near, *, identities=None, n_identities=40, max_yaw_deg=
         view = random_view(rng, max_yaw_deg=max_yaw_deg, max_pitch_deg=max_pitch_deg,
                            max_roll_deg=max_roll_deg, expressions=expressions, lighting=lighting)
         bg = scene_background(size, int(rng.integers(1 << 20)), background, rng, offset=3_000_000)
+        if background_gain is not None:
+            bg = relight_background(bg, _draw_gain(rng, background_gain))
         centre = ((size[0] - 1) / 2 + rng.uniform(-3, 3), size[1] * 0.46 + rng.uniform(-3, 3))
         r = render_face(ident, size=size, face_width_px=width, background=bg, centre_px=centre, **view)
         if aligned:
@@ -468,6 +484,7 @@ def render_scene(
     with_face: bool = True,
     background: str = "mixed",
     supersample: int = 2,
+    background_gain: float = 1.0,
 ) -> FaceScene:
     """A frame with one synthetic head (or none) over a cluttered background, and its truth.
 
@@ -487,6 +504,8 @@ def render_scene(
         :func:`clutter_background`, the smooth "room" of
         :func:`markerless.synthetic.boards.background_image`, or either at random.
     supersample : int
+    background_gain : float
+        Brightness gain of the background (:func:`relight_background`; 1 leaves it as drawn).
 
     Returns
     -------
@@ -495,6 +514,8 @@ def render_scene(
     rng = np.random.default_rng([int(seed), 0x5CE])
     W, H = size
     bg = scene_background(size, int(seed), background, rng)
+    if background_gain != 1.0:
+        bg = relight_background(bg, background_gain)
     if not with_face:
         return FaceScene(bg, np.zeros((0, 4)), np.zeros(0), np.zeros(0, int))
     fw = float(rng.uniform(*face_width_px))
@@ -527,25 +548,143 @@ def scene_background(size: tuple[int, int], seed: int, kind: str = "mixed", rng:
     return clutter_background(size, seed=int(seed) + offset)
 
 
+#: Skin-tone bins (mean BGR of the skin colour) the training identities are drawn evenly from
+#: (:func:`balanced_identities`): drawn at random, dark skin is about one face in six of the
+#: rendered set, and the detector then missed most dark-skinned heads in front of light walls.
+TRAIN_SKIN_TONE_BINS = (0.0, 0.4, 0.55, 0.7, 1.01)
+
+#: Range of the gain applied to the backgrounds of training renders and training frames
+#: (log-uniform): a bright wall behind a dark face (or a dark one behind a pale face) changes the
+#: contrast-normalised window most, so the training set must span it deliberately.
+TRAIN_BACKGROUND_GAIN = (0.5, 2.0)
+
+
+def relight_background(image: np.ndarray, gain: float) -> np.ndarray:
+    """A background made brighter (``gain > 1``) or darker (``gain < 1``) by a gamma curve.
+
+    ``v' = 255 (v / 255) ** (1 / gain)``: black and white stay, everything between moves, so a
+    bright wall keeps its texture instead of clipping to white.
+
+    Parameters
+    ----------
+    image : (H, W, 3) uint8 BGR
+    gain : float, > 0
+
+    Returns
+    -------
+    (H, W, 3) uint8 BGR
+    """
+    if not (np.isfinite(gain) and gain > 0):
+        raise InputError(f"background gain must be a positive number, got {gain!r}")
+    image = np.asarray(image)
+    if image.dtype != np.uint8:
+        raise InputError(f"relight_background: expected a uint8 image, got {image.dtype}")
+    lut = 255.0 * (np.arange(256) / 255.0) ** (1.0 / float(gain))
+    return np.clip(np.rint(lut), 0, 255).astype(np.uint8)[image]
+
+
+def balanced_identities(n: int, base: int = TRAIN_IDENTITY_BASE, bins=TRAIN_SKIN_TONE_BINS) -> list[int]:
+    """``n`` identity seeds from ``base`` up, as evenly spread over the skin-tone bins as possible.
+
+    Seeds are scanned in order and each is kept while its bin (by the mean of
+    :attr:`~markerless.synthetic.face_texture.FaceIdentity.skin_bgr`) is short of its share.
+
+    Returns
+    -------
+    list of int, sorted
+    """
+    from markerless.synthetic.face_texture import face_identity
+
+    if n < 1:
+        raise InputError(f"balanced_identities: n must be >= 1, got {n}")
+    edges = np.asarray(bins, dtype=np.float64)
+    k = len(edges) - 1
+    want = [n // k + (1 if b < n % k else 0) for b in range(k)]
+    got: list[list[int]] = [[] for _ in range(k)]
+    seed = int(base)
+    while any(len(g) < w for g, w in zip(got, want)):
+        if seed - base > 200 * n + 10_000:
+            raise InputError(f"balanced_identities: could not fill the skin-tone bins {tuple(bins)} from seed {base}")
+        tone = float(np.mean(face_identity(seed).skin_bgr))
+        b = int(np.searchsorted(edges, tone, side="right") - 1)
+        if 0 <= b < k and len(got[b]) < want[b]:
+            got[b].append(seed)
+        seed += 1
+    return sorted(x for g in got for x in g)
+
+
+def _draw_gain(rng: np.random.Generator, gain_range) -> float:
+    lo, hi = gain_range
+    return float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
+
+
+def room_frame(size: tuple[int, int], seed: int, *, hfov_deg: float = 55.0) -> np.ndarray:
+    """A face-free render of the takes' room (:func:`markerless.synthetic.scene.scene_meshes`:
+    tiled floor, painted walls, posters) from a random eye-height viewpoint, with a random light.
+
+    Parameters
+    ----------
+    size : (W, H) pixels
+    seed : int
+        Room (floor, paint, posters), viewpoint and light. The takes use their own seed for the
+        room, so training frames take seeds far from any take's (``train_default_model`` uses
+        3_000_000 and up).
+    hfov_deg : float, degrees
+
+    Returns
+    -------
+    image : (H, W, 3) uint8 BGR
+    """
+    from markerless.synthetic.scene import lighting_sequence, scene_meshes
+
+    rng = np.random.default_rng([int(seed), 0x800])
+    W, H = size
+    f = 0.5 * W / math.tan(math.radians(hfov_deg) / 2)
+    eye = np.array([rng.uniform(-3.3, 3.3), rng.uniform(1.0, 1.9), rng.uniform(-3.3, 3.3)])
+    ang = rng.uniform(0, 2 * math.pi)
+    target = eye + np.array([math.sin(ang), rng.uniform(-0.6, 0.15), math.cos(ang)])
+    cam = Camera(name="room", image_size=(int(W), int(H)), model="pinhole",
+                 intrinsics=np.array([f, f, (W - 1) / 2.0, (H - 1) / 2.0]), rt_cam_world=look_at(eye, target))
+    light = lighting_sequence(1, 30.0, int(seed))[0].render_kwargs()
+    return render(scene_meshes(int(seed)), cam, supersample=2, **light).image
+
+
 def training_frames(purpose: str, seed: int = 0, *, n_backgrounds: int = 16, n_scenes: int = 60,
-                    max_yaw_deg: float = 25.0, max_pitch_deg: float = 15.0) -> list:
+                    max_yaw_deg: float = 25.0, max_pitch_deg: float = 15.0,
+                    background_gain: tuple[float, float] | None = None, n_rooms: int = 0) -> list:
     """The frames :func:`train_default_model` learns the weights on (``"mining"``) or sets the
     threshold with (``"calibration"``): disjoint seed ranges, none shared with test scenes.
 
     Returns
     -------
     list of images (640 x 480 face-free backgrounds, half room, half clutter) and
-    (image, face_boxes (1, 4)) pairs (320 x 240 frames with a head, :func:`render_scene`)
+    (image, face_boxes (1, 4)) pairs (320 x 240 frames with a head, :func:`render_scene`); with
+    ``background_gain`` (lo, hi), every background and scene is made brighter or darker by a gain
+    drawn log-uniformly from the range (seeded by ``purpose`` and ``seed``); plus ``n_rooms``
+    face-free 640 x 480 renders of the takes' room (:func:`room_frame`, seeds from 3_000_000 for
+    mining and 4_000_000 for calibration)
     """
     if purpose not in ("mining", "calibration"):
         raise InputError(f"purpose: expected 'mining' or 'calibration', got {purpose!r}")
     base, offset = (100_000, 1_000_000) if purpose == "mining" else (200_000, 2_000_000)
     base += 1000 * int(seed)
     kinds = ("clutter", "room")
-    out: list = [scene_background((640, 480), k, kinds[k % 2], offset=offset + 10_000 * int(seed)) for k in range(n_backgrounds)]
+    rng = np.random.default_rng([int(seed), offset, 0x6A1])
+
+    def gain() -> float:
+        return 1.0 if background_gain is None else _draw_gain(rng, background_gain)
+
+    out: list = []
+    for k in range(n_backgrounds):
+        bg = scene_background((640, 480), k, kinds[k % 2], offset=offset + 10_000 * int(seed))
+        g = gain()
+        out.append(bg if g == 1.0 else relight_background(bg, g))
     for k in range(n_scenes):
-        sc = render_scene(base + k, background=kinds[k % 2], max_yaw_deg=max_yaw_deg, max_pitch_deg=max_pitch_deg)
+        sc = render_scene(base + k, background=kinds[k % 2], max_yaw_deg=max_yaw_deg, max_pitch_deg=max_pitch_deg,
+                          background_gain=gain())
         out.append((sc.image, sc.boxes))
+    room_base = (3_000_000 if purpose == "mining" else 4_000_000) + 10_000 * int(seed)
+    out += [room_frame((640, 480), room_base + k) for k in range(int(n_rooms))]
     return out
 
 
@@ -558,12 +697,15 @@ def train_default_model(
     n_scenes: int = 100,
     max_yaw_deg: float = TRAIN_MAX_YAW_DEG,
     max_pitch_deg: float = TRAIN_MAX_PITCH_DEG,
+    background_gain: tuple[float, float] | None = TRAIN_BACKGROUND_GAIN,
+    n_rooms: int = 40,
     seed: int = 0,
     **train_kwargs,
 ) -> dict:
     """Rebuild the default eigenface model (what ``markerless train-eigenfaces`` runs).
 
-    Renders ``n_candide`` Candide training crops of ``n_identities`` people and two near misses
+    Renders ``n_candide`` Candide training crops of ``n_identities`` people (drawn evenly over skin
+    tones, :func:`balanced_identities`; backgrounds relit by ``background_gain``) and two near misses
     each (:func:`render_training_set`), and two disjoint sets of frames, each ``n_backgrounds``
     face-free 640 x 480 backgrounds (:func:`scene_background`, half clutter, half room) plus
     ``n_scenes`` 320 x 240 frames with a head and its true box (:func:`render_scene`, seeds from
@@ -576,6 +718,11 @@ def train_default_model(
     output_path : path, optional
         Default: the shipped ``tracking/face/data/eigenfaces_default.npz``.
     n_candide, n_backgrounds, seed : int
+    background_gain : (lo, hi) or None
+        Brightness gain range of the backgrounds behind the training heads and of the mining and
+        calibration frames (:data:`TRAIN_BACKGROUND_GAIN`; None: as drawn).
+    n_rooms : int
+        Face-free renders of the takes' room (:func:`room_frame`) in each of the two frame sets.
     **train_kwargs
         Passed to :func:`tracking.face.train.train_default`.
 
@@ -584,9 +731,13 @@ def train_default_model(
     summary : dict (see :func:`tracking.face.train.train_default`)
     """
     pose = {"max_yaw_deg": max_yaw_deg, "max_pitch_deg": max_pitch_deg}
-    crops, near_misses = render_training_set(n_candide, seed, n_identities=n_identities, near_misses_per_face=2, **pose)
-    mining = training_frames("mining", seed, n_backgrounds=n_backgrounds, n_scenes=n_scenes, **pose)
-    calib = training_frames("calibration", seed, n_backgrounds=n_backgrounds, n_scenes=n_scenes, **pose)
+    people = balanced_identities(n_identities, TRAIN_IDENTITY_BASE + 100_000 * int(seed))
+    crops, near_misses = render_training_set(n_candide, seed, identities=people, near_misses_per_face=2,
+                                             background_gain=background_gain, **pose)
+    frames = {"n_backgrounds": n_backgrounds, "n_scenes": n_scenes, "background_gain": background_gain,
+              "n_rooms": n_rooms, **pose}
+    mining = training_frames("mining", seed, **frames)
+    calib = training_frames("calibration", seed, **frames)
     return train_default(output_path, extra_faces=crops, negative_crops=near_misses, mining_images=mining, calibration_images=calib,
                          extra_faces_source=f"{n_candide} rendered Candide-3 faces (markerless.faces_training, seed {seed})",
                          **train_kwargs)

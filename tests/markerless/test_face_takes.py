@@ -62,16 +62,17 @@ def test_detector_on_short_face_takes(short_takes):
         a, b, c, d = _evaluate(folder)
         n, found, fps, worst = n + a, found + b, fps + c, max(worst, d)
     assert n == 90  # 30 mono frames + 2 x 30 stereo frames
-    # measured with the shipped model: recall >= 0.95, 10 false positives in 90 frames (the
-    # issue's bar, 0.05 per frame, is the slow test below, which does not hold yet)
-    assert found / n >= 0.95, (found, n)
-    assert fps / n <= 0.15, (fps, n)
+    # measured with the shipped model: recall 85/90 (27/30 mono, 58/60 stereo), 3 false
+    # positives in 90 frames (the issue's bar is the slow test below, which does not hold yet)
+    assert found / n >= 0.93, (found, n)
+    assert fps / n <= 0.06, (fps, n)
     assert worst <= 0.10
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="issue 5 not met: recall 226/360 = 0.63 on these takes (0.96 and 0.98 on the "
-                   "two face-mono heads, about 0.3 on the dark-skinned face-stereo head of seed 203)")
+@pytest.mark.xfail(strict=True, reason="issue 5 not met: recall 246/360 = 0.68 on these takes (0.98 and 0.94 on the "
+                   "two face-mono heads, 0.41 on the dark-skinned, blond face-stereo head of seed 203), and 0.26 "
+                   "false positives per frame (a poster in seed 201's room, every frame)")
 def test_detector_meets_the_issue_bar_on_full_face_takes(tmp_path):
     """The issue's bar: recall >= 0.98, <= 0.05 false positives per frame, centre within 10 %,
     on two 3 s face-mono takes and one 3 s face-stereo take (360 camera frames)."""

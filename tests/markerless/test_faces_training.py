@@ -12,9 +12,14 @@ import cv2
 import numpy as np
 import pytest
 
+from capture.errors import InputError
 from markerless.faces_training import (
     clutter_background,
+    TRAIN_SKIN_TONE_BINS,
+    balanced_identities,
+    relight_background,
     render_face,
+    room_frame,
     render_identity_set,
     render_scene,
     render_training_crops,
@@ -49,6 +54,42 @@ def test_training_crops_are_reproducible_and_varied():
     b = render_training_crops(4, seed=7, n_identities=2)
     assert a.shape == (4, 25, 25) and np.array_equal(a, b)
     assert not np.allclose(a[0], a[1])
+    # background gain: the same faces, other backgrounds (brighter or darker walls behind them)
+    g = render_training_crops(4, seed=7, n_identities=2, background_gain=(0.5, 2.0))
+    assert g.shape == a.shape and not np.allclose(g, a)
+
+
+def test_balanced_identities_spread_over_skin_tones():
+    from markerless.synthetic.face_texture import face_identity
+
+    ids = balanced_identities(40, base=123_000)
+    assert len(ids) == len(set(ids)) == 40 and min(ids) >= 123_000 and ids == sorted(ids)
+    tones = [float(np.mean(face_identity(i).skin_bgr)) for i in ids]
+    counts = np.histogram(tones, bins=TRAIN_SKIN_TONE_BINS)[0]
+    assert np.all(counts == 10), counts  # drawn at random, the darkest bin holds about one face in six
+    with pytest.raises(InputError):
+        balanced_identities(0)
+
+
+def test_room_frame_is_a_face_free_view_of_the_take_room():
+    a = room_frame((160, 120), 3_000_001)
+    assert a.shape == (120, 160, 3) and a.dtype == np.uint8 and a.std() > 5
+    assert np.array_equal(a, room_frame((160, 120), 3_000_001))
+    assert not np.array_equal(a, room_frame((160, 120), 3_000_002))
+
+
+def test_relight_background_brightens_and_darkens_without_flattening():
+    bg = clutter_background((64, 48), 3)
+    assert np.array_equal(relight_background(bg, 1.0), bg)
+    dark, bright = relight_background(bg, 0.5), relight_background(bg, 2.0)
+    assert dark.dtype == bright.dtype == np.uint8 and dark.shape == bright.shape == bg.shape
+    assert dark.mean() < 0.7 * bg.mean() and bright.mean() > bg.mean() + 0.2 * (255 - bg.mean())
+    # texture survives: a bright wall is not clipped to white
+    assert bright.std() > 0.3 * bg.std() and (bright == 255).mean() < 0.05
+    with pytest.raises(InputError):
+        relight_background(bg, 0.0)
+    with pytest.raises(InputError):
+        relight_background(bg, float("nan"))
 
 
 def _evaluate(scenes, empty, model):

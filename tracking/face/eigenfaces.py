@@ -416,7 +416,9 @@ class EigenfaceModel:
     detrend : {"plane", "mean"}
         What normalisation removes before scaling.
     min_std : float, grey-value units (0..1 for uint8 images / 255)
-        Windows whose detrended RMS is lower are too flat to tell and score ``-inf``.
+        Windows whose detrended RMS is lower are too flat to tell and score ``-inf``. The
+        default 0.01 (2.5 of 255 grey levels) keeps a dark face in dim light in front of a wall
+        of about its own luminance (RMS 0.02-0.04), which 0.035 threw away.
     threshold : float
         Detection threshold on :meth:`score`; NaN when not calibrated.
     info : mapping
@@ -435,7 +437,7 @@ class EigenfaceModel:
     laplacian: FaceSpace | None = None
     weights: FeatureWeights | None = None
     detrend: str = "plane"
-    min_std: float = 0.035
+    min_std: float = 0.01
     threshold: float = float("nan")
     info: Mapping[str, Any] = field(default_factory=dict)
     mask: np.ndarray | None = None
@@ -525,7 +527,7 @@ class EigenfaceModel:
         explained_variance: float | None = None,
         n_laplacian_components: int = 0,
         detrend: str = "plane",
-        min_std: float = 0.035,
+        min_std: float = 0.01,
         mask=None,
         info: Mapping[str, Any] | None = None,
     ) -> "EigenfaceModel":

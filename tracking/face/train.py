@@ -80,7 +80,9 @@ CROP_LANDMARKS = np.array([[5.9, 8.2], [14.8, 8.2], [10.4, 17.6]])
 CROP_LANDMARKS.setflags(write=False)
 #: The face ellipse of the default model's mask in a 25 x 25 crop: centre (u, v) and half-axes,
 #: pixels. It covers brows to chin and cheek to cheek and leaves out the background and hair at
-#: the corners of the crop.
+#: the corners of the crop. (A narrower ellipse, half-axes (7.5, 11), which leaves out the face
+#: outline where a turned head shows the background, found a few more dark faces turned against
+#: pale walls in the synthetic takes but halved the score of the face in the astronaut photo.)
 FACE_MASK_CENTRE = (10.4, 12.0)
 FACE_MASK_AXES = (9.5, 12.0)
 
@@ -663,7 +665,7 @@ def fit_model(
     n_laplacian_components: int = 10,
     mirror: bool = False,
     detrend: str = "plane",
-    min_std: float = 0.035,
+    min_std: float = 0.01,
     mask: bool = True,
     cross_components: int = 0,
     info: Mapping | None = None,
