@@ -140,7 +140,7 @@ def test_identifies_synthetic_people_better_than_opencv():
 @pytest.mark.slow
 def test_train_default_model_small(tmp_path):
     summary = train_default_model(tmp_path / "m.npz", n_candide=40, n_identities=8, n_backgrounds=2, n_scenes=4,
-                                  n_components=6, n_laplacian_components=4)
+                                  n_rooms=1, n_components=6, n_laplacian_components=4)
     m = EigenfaceModel.load(tmp_path / "m.npz")
     assert summary["n_extra_faces"] == 40
     assert np.isfinite(m.threshold)
