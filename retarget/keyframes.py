@@ -415,17 +415,23 @@ def linear_key_floor(times, values, tolerance: float, kind: str = "translation")
         return n
     span = max(float(t[-1] - t[0]), 1e-12)
     runs, i = 0, 0
+
+    def components(i: int, j: int) -> np.ndarray:
+        """Samples i..j-1 as the run starting at i sees them (rotations: relative to sample i)."""
+        if not rotation:
+            return y[i:j]
+        axis, angle = qn.quat_to_axis_angle(qn.quat_mul(qn.quat_conj(np.broadcast_to(y[i], y[i:j].shape)), y[i:j]))
+        return axis * angle[:, None]
+
+    big = 1e6 * (float(np.abs(y).max()) + (np.pi if rotation else 0.0) + tolerance + 1.0)
     while i < n:
         t0 = t[i]
-        if rotation:
-            axis, angle = qn.quat_to_axis_angle(qn.quat_mul(qn.quat_conj(np.broadcast_to(y[i], y[i:].shape)), y[i:]))
-            comp = axis * angle[:, None]
-        else:
-            comp = y[i:]
-        big = 1e6 * (float(np.abs(comp).max()) + tolerance + 1.0)
+        comp = components(i, min(n, i + 64))  # grown on demand: runs are short on noisy data
         polys = [[(-big, -big), (big, -big), (big, big), (-big, big)] for _ in range(comp.shape[1])]
         j = i
         while j < n:
+            if j - i == len(comp):
+                comp = components(i, min(n, i + 2 * len(comp)))
             dt = (t[j] - t0) / span  # slopes per clip span keep the polygons well scaled
             nxt = []
             for c, poly in enumerate(polys):
