@@ -227,26 +227,28 @@ def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, fr
               help="Rendered Candide-3 training faces.")
 @click.option("--identities", "n_identities", type=click.IntRange(min=1), default=1200, show_default=True,
               help="Synthetic people among the rendered faces.")
+@click.option("--takes", "n_takes", type=click.IntRange(min=0), default=200, show_default=True,
+              help="Synthetic face takes whose heads (two frames each) join the training faces.")
 @click.option("--components", "n_components", type=click.IntRange(min=1), default=24, show_default=True,
               help="Intensity eigenfaces kept.")
 @click.option("--laplacian-components", type=click.IntRange(min=0), default=16, show_default=True,
               help="Laplacian (edge) eigenfaces kept; 0 for none.")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of the rendered data.")
 @click.option("--json", "as_json", is_flag=True, help="Print the training summary as JSON.")
-def train_eigenfaces(output, n_candide, n_identities, n_components, laplacian_components, seed, as_json) -> None:
+def train_eigenfaces(output, n_candide, n_identities, n_takes, n_components, laplacian_components, seed, as_json) -> None:
     """Rebuild the eigenface model from its training data.
 
     Face spaces (SVD of contrast-normalised crops) from scikit-image's lfw_subset faces 0-69 and
-    rendered Candide-3 faces; score weights learned against windows of face-free images; the
+    rendered Candide-3 faces (alone and in synthetic face takes); score weights learned against windows of face-free images; the
     detection threshold set on other face-free images for 0.05 false positives per 320 x 240
     frame. lfw_subset faces 70-99 and its 100 non-faces are never used: they are the evaluation
-    split, scored at the end (ROC AUC). Takes a few minutes.
+    split, scored at the end (ROC AUC). Takes about 20 minutes on two cores.
     """
     from markerless.faces_training import train_default_model
 
     if not as_json:
-        click.echo("rendering training faces and scenes, fitting the face spaces and weights (a few minutes) ...", err=True)
-    summary = train_default_model(output, n_candide=n_candide, n_identities=n_identities, seed=seed,
+        click.echo("rendering training faces and scenes, fitting the face spaces and weights (about 20 minutes) ...", err=True)
+    summary = train_default_model(output, n_candide=n_candide, n_identities=n_identities, n_takes=n_takes, seed=seed,
                                   n_components=n_components, n_laplacian_components=laplacian_components)
     if as_json:
         click.echo(json.dumps(summary, indent=1))

@@ -18,7 +18,10 @@ come from, with :mod:`markerless.synthetic.face` and :mod:`markerless.synthetic.
   evenly over skin tones (:func:`balanced_identities`), the backgrounds behind them and in the
   weight-learning and threshold frames are relit brighter and darker (:func:`relight_background`),
   and both frame sets include face-free views of the takes' room (:func:`room_frame`: tiled
-  floors and posters were the takes' false positives).
+  floors and posters were the takes' false positives) and frames of synthetic face takes
+  (:func:`take_face_frames`, seeds from :data:`TAKE_TRAIN_SEED_BASE`), whose heads also join
+  the training faces: lit, placed and seen in their rooms exactly as ``markerless synth`` renders
+  them (dark faces in front of pale walls were the takes' misses).
 
 World frame: Y up; the head looks along +Z towards a camera on the +Z axis looking back at the
 origin (:func:`markerless.synthetic.virtual_rig.look_at`). Head rotation
@@ -68,6 +71,9 @@ __all__ = [
     "TRAIN_BACKGROUND_GAIN",
     "train_default_model",
     "truth_face_boxes",
+    "track_landmarks",
+    "take_face_frames",
+    "TAKE_TRAIN_SEED_BASE",
 ]
 
 #: Head poses of the rendered training faces and scenes: those of the face-mono / face-stereo
@@ -699,6 +705,8 @@ def train_default_model(
     max_pitch_deg: float = TRAIN_MAX_PITCH_DEG,
     background_gain: tuple[float, float] | None = TRAIN_BACKGROUND_GAIN,
     n_rooms: int = 40,
+    n_takes: int = 200,
+    n_calibration_takes: int = 60,
     seed: int = 0,
     **train_kwargs,
 ) -> dict:
@@ -723,6 +731,12 @@ def train_default_model(
         calibration frames (:data:`TRAIN_BACKGROUND_GAIN`; None: as drawn).
     n_rooms : int
         Face-free renders of the takes' room (:func:`room_frame`) in each of the two frame sets.
+    n_takes, n_calibration_takes : int
+        Synthetic face takes (:func:`take_face_frames`, two frames of each, every camera) whose
+        heads become training crops and whose frames join the weight-learning frames; and takes
+        (one frame each, other seeds) whose frames join the threshold frames. Their heads are lit,
+        placed and seen in their rooms exactly as in ``markerless synth`` takes; their seeds are
+        far from any a test gives.
     **train_kwargs
         Passed to :func:`tracking.face.train.train_default`.
 
@@ -738,9 +752,45 @@ def train_default_model(
               "n_rooms": n_rooms, **pose}
     mining = training_frames("mining", seed, **frames)
     calib = training_frames("calibration", seed, **frames)
+    takes = take_face_frames(n_takes, 2, 2 * int(seed))
+    calib_takes = take_face_frames(n_calibration_takes, 1, 2 * int(seed) + 1)
+    if takes:
+        crops = np.concatenate([crops, np.stack([crop_face(img, lm) for img, lm in takes])])
+    mining += [(img, box_from_landmarks(lm)[None]) for img, lm in takes]
+    calib += [(img, box_from_landmarks(lm)[None]) for img, lm in calib_takes]
+    source = (f"{n_candide} rendered Candide-3 faces and {len(takes)} heads of {n_takes} synthetic face takes "
+              f"(markerless.faces_training, seed {seed})")
     return train_default(output_path, extra_faces=crops, negative_crops=near_misses, mining_images=mining, calibration_images=calib,
-                         extra_faces_source=f"{n_candide} rendered Candide-3 faces (markerless.faces_training, seed {seed})",
-                         **train_kwargs)
+                         extra_faces_source=source, **train_kwargs)
+
+
+def track_landmarks(cameras, face_track) -> dict[str, np.ndarray]:
+    """The three alignment landmarks of a face track's head in every frame and camera.
+
+    Parameters
+    ----------
+    cameras : sequence of Camera
+    face_track : FaceTrack (metric Candide pose, shape and animation units per frame)
+
+    Returns
+    -------
+    landmarks : {camera: (F, 3, 2) float64 pixels}: image-left eye, image-right eye, mouth centre
+        (:func:`face_landmarks`); NaN where the face is not tracked
+    """
+    from tracking.face.candide import candide_geometry, load_candide, metric_scale
+
+    ft = face_track
+    m = load_candide()
+    s = metric_scale(m, ft.eye_corner_distance_m, ft.shape_units)
+    out = {cam.name: np.full((ft.n_frames, 3, 2), np.nan) for cam in cameras}
+    for f in range(ft.n_frames):
+        if not np.all(np.isfinite(ft.rotation_xyzw[f])):
+            continue
+        R = quat_to_matrix(ft.rotation_xyzw[f])
+        g = candide_geometry(m, ft.shape_units, dict(zip(ft.au_names, ft.au[f])), scale=s, R=R, t=ft.translation_m[f])
+        for cam in cameras:
+            out[cam.name][f] = face_landmarks(g, cam)
+    return out
 
 
 def truth_face_boxes(take_folder: str | os.PathLike) -> dict[str, np.ndarray]:
@@ -761,20 +811,45 @@ def truth_face_boxes(take_folder: str | os.PathLike) -> dict[str, np.ndarray]:
     from pathlib import Path
 
     from calibration.rig import read_rig
-    from tracking.face.candide import candide_geometry, load_candide, metric_scale
     from tracking.face.facefile import read_face_json
 
     folder = Path(take_folder)
     rig = read_rig(folder / "truth" / "rig.json")
-    ft = read_face_json(folder / "truth" / "face.json")
-    m = load_candide()
-    s = metric_scale(m, ft.eye_corner_distance_m, ft.shape_units)
-    out = {cam.name: np.full((ft.n_frames, 4), np.nan) for cam in rig.cameras}
-    for f in range(ft.n_frames):
-        if not np.all(np.isfinite(ft.rotation_xyzw[f])):
-            continue
-        R = quat_to_matrix(ft.rotation_xyzw[f])
-        g = candide_geometry(m, ft.shape_units, dict(zip(ft.au_names, ft.au[f])), scale=s, R=R, t=ft.translation_m[f])
-        for cam in rig.cameras:
-            out[cam.name][f] = box_from_landmarks(face_landmarks(g, cam))
+    lm = track_landmarks(rig.cameras, read_face_json(folder / "truth" / "face.json"))
+    return {name: np.stack([box_from_landmarks(l) if np.all(np.isfinite(l)) else np.full(4, np.nan) for l in v])
+            for name, v in lm.items()}
+
+
+#: Take seeds of :func:`take_face_frames` start here: far from the seeds tests and users give
+#: ``markerless synth`` (a take's head, room, motion and light all follow its seed).
+TAKE_TRAIN_SEED_BASE = 6_000_000
+
+
+def take_face_frames(n_takes: int, frames_per_take: int = 3, seed: int = 0, *, seconds: float = 3.0) -> list:
+    """Frames of synthetic face takes as ``markerless synth`` renders them, with their heads' landmarks.
+
+    Takes alternate face-mono and face-stereo; take ``k`` has seed ``TAKE_TRAIN_SEED_BASE +
+    1000 * seed + k`` and shows ``frames_per_take`` frames drawn at random from its ``seconds``
+    (every camera of each). The frames are the take's renders with its sensor noise, before video
+    encoding.
+
+    Returns
+    -------
+    list of (image (H, W, 3) uint8 BGR, landmarks (3, 2) float64 pixels) pairs
+    """
+    from markerless.synthetic.presets import SynthOptions, render_plan_frame, scene_plan
+
+    if n_takes < 0 or frames_per_take < 1:
+        raise InputError(f"take_face_frames: need n_takes >= 0 and frames_per_take >= 1, got {n_takes}, {frames_per_take}")
+    out = []
+    for k in range(int(n_takes)):
+        take_seed = TAKE_TRAIN_SEED_BASE + 1000 * int(seed) + k
+        preset = ("face-mono", "face-stereo")[k % 2]
+        plan = scene_plan(SynthOptions(preset, seed=take_seed, seconds=float(seconds)))
+        lm = track_landmarks(plan.rig.cameras, plan.face_track)
+        rng = np.random.default_rng([take_seed, 0xFACE])
+        for f in sorted(rng.choice(plan.n_frames, min(int(frames_per_take), plan.n_frames), replace=False)):
+            for cam, img in zip(plan.rig.cameras, render_plan_frame(plan, int(f), take_seed)):
+                if np.all(np.isfinite(lm[cam.name][f])):
+                    out.append((img, lm[cam.name][f]))
     return out

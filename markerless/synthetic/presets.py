@@ -30,7 +30,7 @@ from typing import Any
 
 from capture.errors import FileFormatError, InputError
 
-__all__ = ["SynthOptions", "PRESETS", "parse_size", "synthesize", "preset_help"]
+__all__ = ["SynthOptions", "PRESETS", "parse_size", "synthesize", "preset_help", "ScenePlan", "scene_plan", "render_plan_frame"]
 
 TAKE_FORMAT_NOTE = "rendered by markerless synth"
 
@@ -194,6 +194,7 @@ class _Plan:
     board_poses: Any = None
     info: dict = field(default_factory=dict)
     cull_backfaces: bool = False  # safe (same pixels, ~10 % faster) for closed, outward-wound scenes
+    face_track: Any = None  # the face truth (FaceTrack) of face takes
 
 
 def _make_rig(p: _Preset, o: SynthOptions):
@@ -317,9 +318,77 @@ def _plan(p: _Preset, o: SynthOptions) -> _Plan:
             return scene + perf.meshes(f), lights[f].render_kwargs()
 
         plan.frame_meshes = frame_meshes
-        plan.truth["face.json"] = lambda path: write_face_json(path, perf.track())
+        plan.face_track = perf.track()
+        plan.truth["face.json"] = lambda path: write_face_json(path, plan.face_track)
         plan.info["performance"] = "face"
     return plan
+
+
+@dataclass(frozen=True)
+class ScenePlan:
+    """What a take would render, without rendering it (see :func:`scene_plan`).
+
+    Attributes
+    ----------
+    rig : Rig, the take's true cameras
+    n_frames : int
+    fps : float
+    noise : float, sensor noise in grey levels (standard deviation)
+    face_track : FaceTrack or None, the face truth of face takes
+    """
+
+    rig: Any
+    n_frames: int
+    fps: float
+    noise: float
+    face_track: Any
+    _plan: Any = field(repr=False, default=None)
+
+
+def scene_plan(options: SynthOptions) -> ScenePlan:
+    """The scene of a take (cameras, truth, per-frame meshes) for the options, nothing written.
+
+    Raises
+    ------
+    InputError
+        Bad options (as :func:`synthesize`).
+    """
+    p, o = _resolve(options)
+    plan = _plan(p, o)
+    return ScenePlan(plan.rig, plan.n_frames, plan.fps, float(o.noise), plan.face_track, plan)
+
+
+def render_plan_frame(plan: ScenePlan, frame: int, seed: int) -> list:
+    """Frame ``frame`` of a :func:`scene_plan` in every camera, as the take's video would hold it
+    before encoding: rendered, with the take's sensor noise (seeded by ``seed``, frame and camera).
+
+    Returns
+    -------
+    list of (H, W, 3) uint8 BGR images, in the rig's camera order
+    """
+    if plan._plan.frame_meshes is None:
+        raise InputError("render_plan_frame: this preset renders boards, not scenes")
+    f = int(frame)
+    if not 0 <= f < plan.n_frames:
+        raise InputError(f"render_plan_frame: frame {f} is outside 0..{plan.n_frames - 1}")
+    return _render_cameras(plan._plan, f, plan.noise, int(seed))
+
+
+def _render_cameras(plan: _Plan, f: int, noise: float, seed: int) -> list:
+    """Frame ``f`` of a plan in every camera, with sensor noise seeded by (seed, frame, camera)."""
+    import numpy as np
+
+    from markerless.synthetic.noise import add_sensor_noise
+    from markerless.synthetic.raster import render
+
+    meshes, kwargs = plan.frame_meshes(f)
+    out = []
+    for ci, cam in enumerate(plan.rig.cameras):
+        img = render(meshes, cam, supersample=2, cull_backfaces=plan.cull_backfaces, **kwargs).image
+        if noise > 0:
+            img = add_sensor_noise(img, noise, np.random.default_rng([seed, 7, f, ci]))
+        out.append(img)
+    return out
 
 
 # ----------------------------------------------------------------------------- rendering
@@ -338,20 +407,7 @@ def _init_worker(options: SynthOptions) -> None:
 
 def _render_frame(f: int) -> list:
     """Render frame ``f`` in every camera (runs in worker processes; reads the module globals)."""
-    import numpy as np
-
-    from markerless.synthetic.noise import add_sensor_noise
-    from markerless.synthetic.raster import render
-
-    plan = _WORKER_PLAN
-    meshes, kwargs = plan.frame_meshes(f)
-    out = []
-    for ci, cam in enumerate(plan.rig.cameras):
-        img = render(meshes, cam, supersample=2, cull_backfaces=plan.cull_backfaces, **kwargs).image
-        if _WORKER_NOISE > 0:
-            img = add_sensor_noise(img, _WORKER_NOISE, np.random.default_rng([_WORKER_SEED, 7, f, ci]))
-        out.append(img)
-    return out
+    return _render_cameras(_WORKER_PLAN, f, _WORKER_NOISE, _WORKER_SEED)
 
 
 def _progress(enabled: bool, total: int, label: str):

@@ -140,8 +140,37 @@ def test_identifies_synthetic_people_better_than_opencv():
 @pytest.mark.slow
 def test_train_default_model_small(tmp_path):
     summary = train_default_model(tmp_path / "m.npz", n_candide=40, n_identities=8, n_backgrounds=2, n_scenes=4,
-                                  n_rooms=1, n_components=6, n_laplacian_components=4)
+                                  n_rooms=1, n_takes=2, n_calibration_takes=1, n_components=6, n_laplacian_components=4,
+                                  prefilter_components=4, prefilter_cross_components=2)
     m = EigenfaceModel.load(tmp_path / "m.npz")
-    assert summary["n_extra_faces"] == 40
+    assert summary["n_extra_faces"] == 40 + 2 * 3  # a mono and a stereo take, two frames each
+    assert m.prefilter is not None and m.prefilter.n_components == 4
     assert np.isfinite(m.threshold)
     assert m.info["training_data"]["lfw_subset_faces"] == "0-69"
+
+
+def test_take_face_frames_are_the_takes_renders(tmp_path):
+    """take_face_frames renders exactly what ``markerless synth`` writes (before encoding), and
+    its landmarks give the take's truth boxes."""
+    from capture.frames import iter_frames
+    from capture.take import Take
+    from markerless.faces_training import TAKE_TRAIN_SEED_BASE, take_face_frames, truth_face_boxes
+    from markerless.synthetic.presets import SynthOptions, scene_plan, synthesize
+    from tracking.face.train import box_from_landmarks
+
+    frames = take_face_frames(2, 1, seconds=0.2)
+    assert len(frames) == 1 + 2  # a mono take, then a stereo one
+    seed = TAKE_TRAIN_SEED_BASE + 1  # the stereo take
+    plan = scene_plan(SynthOptions("face-stereo", seed=seed, seconds=0.2))
+    assert plan.n_frames == 6 and len(plan.rig.cameras) == 2
+    synthesize(tmp_path / "take", SynthOptions("face-stereo", seed=seed, seconds=0.2))
+    truth = truth_face_boxes(tmp_path / "take")
+    img, lm = frames[1]
+    # which frame was drawn: the one whose truth box matches
+    f = int(np.argmin([np.abs(truth["cam0"][k] - box_from_landmarks(lm)).max() for k in range(6)]))
+    assert np.allclose(truth["cam0"][f], box_from_landmarks(lm), atol=1e-9)
+    video = dict(iter_frames(Take.open(tmp_path / "take")))[f]["cam0"]
+    # the video is the same render after H.264 at crf 18: close, not equal
+    assert np.mean(np.abs(video.astype(float) - img.astype(float))) < 3.0
+    with pytest.raises(InputError):
+        take_face_frames(1, 0)

@@ -40,6 +40,7 @@ __all__ = [
     "pyramid_scales",
     "pyramid_levels",
     "candidates",
+    "halve",
     "box_iou",
     "match_detections",
     "non_max_suppression",
@@ -384,8 +385,11 @@ def candidates(
 
     With ``stride`` 2 every level is first scored on a grid of step 2 (direct convolutions);
     local maxima there within ``coarse_margin`` of the threshold are refined to the best window
-    within a pixel, scored exactly by :meth:`EigenfaceModel.score`. With ``stride`` 1 every
-    window is scored by FFT correlations.
+    within a pixel, scored exactly by :meth:`EigenfaceModel.score`. A model with a
+    :attr:`~EigenfaceModel.prefilter` (a cascade) is scanned on that grid by the prefilter
+    instead, at half resolution (:func:`halve`): the full model scores the windows at its local
+    maxima above its own threshold, and refines those within ``coarse_margin`` the same way. With ``stride`` 1 every window is
+    scored by the full model (FFT correlations), prefilter or not.
 
     Parameters
     ----------
@@ -434,6 +438,48 @@ def candidates(
     return np.concatenate(out_b), np.concatenate(out_s)
 
 
+def halve(images) -> np.ndarray:
+    """Images at half resolution: the means of 2 x 2 pixel blocks (an odd last row or column is dropped).
+
+    Parameters
+    ----------
+    images : (..., H, W) float grey values
+
+    Returns
+    -------
+    (..., H // 2, W // 2) float64; pixel (i, j) is the mean of pixels (2i..2i+1, 2j..2j+1)
+    """
+    a = np.asarray(images, dtype=np.float64)
+    H, W = a.shape[-2] // 2, a.shape[-1] // 2
+    a = a[..., : 2 * H, : 2 * W]
+    return a.reshape(*a.shape[:-2], H, 2, W, 2).mean(axis=(-3, -1))
+
+
+def _prefiltered(model: EigenfaceModel, level: np.ndarray, threshold: float, coarse_margin: float):
+    """Cascade: local maxima of the prefilter's score at half resolution that pass its threshold;
+    the full model scores each one's window, and those within ``coarse_margin`` of ``threshold``
+    are refined to the best window within a pixel. None when the level is too small for the
+    prefilter."""
+    pf = model.prefilter
+    half = halve(level)
+    if half.shape[0] < pf.patch_shape[0] or half.shape[1] < pf.patch_shape[1]:
+        return None
+    y, r, _, _, _, ok = window_stats(pf, half, backend="torch")
+    pm = pf._combine(pf._features(y, r, None, None, None))
+    pm[~ok] = -np.inf
+    rr, cc = _local_maxima(pm, pf.threshold)
+    rr, cc = 2 * rr, 2 * cc
+    level = level.astype(np.float64)
+    h, w = model.patch_shape
+    win = np.lib.stride_tricks.sliding_window_view(level, (h, w))
+    rr, cc = np.minimum(rr, level.shape[0] - h), np.minimum(cc, level.shape[1] - w)
+    first = model.score(win[rr, cc]) if len(rr) else np.zeros(0)
+    near = np.nan_to_num(first, nan=-np.inf) >= threshold - coarse_margin
+    if not near.any():
+        return rr[:0], cc[:0], first[:0]
+    return _refine(model, level, rr[near], cc[near], 2)
+
+
 def _candidates_upright(grey, model, threshold, min_size, max_size, scale_step, stride, coarse_margin):
     """:func:`candidates` without rotations."""
     if int(stride) not in (1, 2):
@@ -444,17 +490,21 @@ def _candidates_upright(grey, model, threshold, min_size, max_size, scale_step, 
     boxes, scores = [], []
     for level in pyramid_levels(grey, model.patch_shape, min_size=min_size, max_size=max_size, scale_step=scale_step):
         lh, lw = level.shape
-        sm = score_map(model, level, stride=stride)
-        if stride == 1:
+        found = _prefiltered(model, level, threshold, coarse_margin) if stride == 2 and model.prefilter is not None else None
+        if found is not None:
+            r, c, sc = found
+        elif stride == 1:
+            sm = score_map(model, level, stride=1)
             r, c = _local_maxima(sm, threshold)
             sc = sm[r, c]
         else:
+            sm = score_map(model, level, stride=stride)
             r, c = _local_maxima(sm, threshold - coarse_margin)
             if len(r) == 0:
                 continue
             r, c, sc = _refine(model, level.astype(np.float64), r * stride, c * stride, stride)
-            keep = sc >= threshold
-            r, c, sc = r[keep], c[keep], sc[keep]
+        keep = sc >= threshold
+        r, c, sc = r[keep], c[keep], sc[keep]
         if len(r) == 0:
             continue
         sx, sy = W / lw, H / lh  # image pixels per level pixel

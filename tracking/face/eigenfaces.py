@@ -48,7 +48,7 @@ float as given; colour is BGR or BGRA as OpenCV reads it).
 from __future__ import annotations
 
 import functools
-import json
+import math
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -60,7 +60,6 @@ import numpy as np
 
 from capture.arrays import readonly
 from capture.errors import FileFormatError, InputError, ShapeError
-from capture.jsonfile import atomic_path
 
 __all__ = [
     "MODEL_FORMAT",
@@ -430,6 +429,12 @@ class EigenfaceModel:
         The learned score also sees the products ``z_i z_j`` (i < j) of the first this many
         whitened coordinates of each face space: a full quadratic there instead of a diagonal one,
         so it can model how face-free windows are spread inside the face space (0: none).
+    prefilter : EigenfaceModel or None
+        A cheap first stage for detection (a cascade): a small model on windows of half the size
+        (``(h // 2, w // 2)``, the window's top-left ``2 h' x 2 w'`` pixels averaged over 2 x 2
+        blocks) with its own weights and a threshold set to pass nearly every face this model
+        finds. :func:`tracking.face.detect.detect` scans each pyramid level at half resolution
+        with it and scores only its local maxima with this model. :meth:`score` ignores it.
     """
 
     patch_shape: tuple[int, int]
@@ -442,6 +447,7 @@ class EigenfaceModel:
     info: Mapping[str, Any] = field(default_factory=dict)
     mask: np.ndarray | None = None
     cross_components: int = 0
+    prefilter: "EigenfaceModel | None" = None
 
     def __post_init__(self):
         h, w = (int(v) for v in self.patch_shape)
@@ -470,6 +476,12 @@ class EigenfaceModel:
         object.__setattr__(self, "info", dict(self.info))
         if self.weights is not None and self.weights.n_features != self.n_features:
             raise ShapeError(f"weights: expected {self.n_features} features for this model, got {self.weights.n_features}")
+        if self.prefilter is not None:
+            pf = self.prefilter
+            if not isinstance(pf, EigenfaceModel) or pf.prefilter is not None or pf.weights is None or math.isnan(pf.threshold):
+                raise InputError("prefilter: expected an EigenfaceModel with weights and a threshold, and no prefilter of its own")
+            if pf.patch_shape != (h // 2, w // 2):
+                raise ShapeError(f"prefilter: its window must be {(h // 2, w // 2)} (half of {self.patch_shape}), got {pf.patch_shape}")
         object.__setattr__(self, "_fft_cache", {})
 
     # ------------------------------------------------------------------ properties
@@ -591,7 +603,7 @@ class EigenfaceModel:
 
     def replace(self, **changes) -> "EigenfaceModel":
         """A copy with some fields changed (``weights``, ``threshold``, ``info``, ...)."""
-        fields = {k: getattr(self, k) for k in ("patch_shape", "intensity", "laplacian", "weights", "detrend", "min_std", "threshold", "info", "mask", "cross_components")}
+        fields = {k: getattr(self, k) for k in ("patch_shape", "intensity", "laplacian", "weights", "detrend", "min_std", "threshold", "info", "mask", "cross_components", "prefilter")}
         fields.update(changes)
         return EigenfaceModel(**fields)
 
@@ -739,9 +751,13 @@ class EigenfaceModel:
 
     def _combine(self, feats: list[np.ndarray]) -> np.ndarray:
         wts = self.weights
-        out = np.full(feats[0].shape, wts.bias)
-        for f, lo, hi, c, s, wt in zip(feats, wts.lo, wts.hi, wts.centre, wts.scale, wts.weights):
-            out += (wt / s) * (np.clip(f, lo, hi) - c)
+        a = wts.weights / wts.scale
+        out = np.full(np.shape(feats[0]), wts.bias - float(a @ wts.centre))
+        tmp = np.empty(out.shape)
+        for f, lo, hi, ak in zip(feats, wts.lo, wts.hi, a):
+            np.clip(f, lo, hi, out=tmp)
+            tmp *= ak
+            out += tmp
         return out
 
     def _finish(self, s: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -773,95 +789,29 @@ class EigenfaceModel:
     # ------------------------------------------------------------------ files
 
     def save(self, path: str | os.PathLike) -> Path:
-        """Write the model as ``.npz`` (format ``markerless.eigenfaces`` v1), atomically.
+        """Write the model as ``.npz`` (format ``markerless.eigenfaces`` v1), atomically
+        (:func:`tracking.face.modelfile.save_model`).
 
         Returns
         -------
         Path
         """
-        path = Path(path)
-        arrays = {
-            "format": np.array(MODEL_FORMAT),
-            "version": np.array(MODEL_VERSION),
-            "patch_shape": np.array(self.patch_shape, np.int64),
-            "detrend": np.array(self.detrend),
-            "min_std": np.array(self.min_std),
-            "threshold": np.array(self.threshold),
-            "info": np.array(json.dumps(self.info, sort_keys=True)),
-            "mask": self.mask,
-            "cross_components": np.array(self.cross_components, np.int64),
-        }
-        for prefix, sp in (("intensity", self.intensity), ("laplacian", self.laplacian)):
-            if sp is not None:
-                for k in ("mean", "basis", "eigenvalues"):
-                    arrays[f"{prefix}_{k}"] = getattr(sp, k)
-                arrays[f"{prefix}_rho"] = np.array(sp.rho)
-        if self.weights is not None:
-            for k in ("lo", "hi", "centre", "scale", "weights"):
-                arrays[f"weights_{k}"] = getattr(self.weights, k)
-            arrays["weights_bias"] = np.array(self.weights.bias)
-        with atomic_path(path) as tmp:
-            with open(tmp, "wb") as f:
-                np.savez_compressed(f, **arrays)
-        return path
+        from tracking.face.modelfile import save_model
+
+        return save_model(self, path)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "EigenfaceModel":
-        """Read a model written by :meth:`save`.
+        """Read a model written by :meth:`save` (:func:`tracking.face.modelfile.load_model`).
 
         Raises
         ------
         FileFormatError
             Missing file, not an ``.npz`` of this format, another version, or a missing field.
         """
-        path = Path(path)
-        if not path.is_file():
-            raise FileFormatError(path, "no such eigenface model file; build one with `markerless train-eigenfaces`")
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                d = {k: z[k] for k in z.files}
-        except Exception as e:  # zipfile / pickle / value errors all mean "not our file"
-            raise FileFormatError(path, f"not a readable .npz eigenface model ({type(e).__name__}: {e})") from None
-        fmt = str(d["format"]) if "format" in d else ""
-        if fmt != MODEL_FORMAT:
-            raise FileFormatError(path, f"expected format {MODEL_FORMAT!r}, got {fmt or 'none'!r}", field="format")
-        try:
-            version = int(d["version"]) if "version" in d else None
-        except (TypeError, ValueError):
-            version = None
-        if version != MODEL_VERSION:
-            raise FileFormatError(
-                path,
-                f"model version {version} is not supported (this program reads version {MODEL_VERSION}); "
-                "rebuild it with `markerless train-eigenfaces`",
-                field="version",
-            )
-        for k in ("patch_shape", "detrend", "min_std", "threshold", "info", "intensity_mean", "intensity_basis", "intensity_eigenvalues", "intensity_rho"):
-            if k not in d:
-                raise FileFormatError(path, "missing field", field=k)
-        try:
-            def space(prefix):
-                if f"{prefix}_mean" not in d:
-                    return None
-                return FaceSpace(d[f"{prefix}_mean"], d[f"{prefix}_basis"], d[f"{prefix}_eigenvalues"], float(d[f"{prefix}_rho"]))
+        from tracking.face.modelfile import load_model
 
-            weights = None
-            if "weights_weights" in d:
-                weights = FeatureWeights(*(d[f"weights_{k}"] for k in ("lo", "hi", "centre", "scale", "weights")), float(d["weights_bias"]))
-            return cls(
-                patch_shape=tuple(int(v) for v in d["patch_shape"]),
-                intensity=space("intensity"),
-                laplacian=space("laplacian"),
-                weights=weights,
-                detrend=str(d["detrend"]),
-                min_std=float(d["min_std"]),
-                threshold=float(d["threshold"]),
-                info=json.loads(str(d["info"])),
-                mask=d["mask"].astype(bool) if "mask" in d else None,
-                cross_components=int(d["cross_components"]) if "cross_components" in d else 0,
-            )
-        except (InputError, ValueError, KeyError, TypeError) as e:
-            raise FileFormatError(path, f"inconsistent model: {e}") from None
+        return load_model(path)
 
 
 def _cross(z, c: int) -> list[np.ndarray]:

@@ -34,6 +34,7 @@ from capture.errors import InputError, ShapeError
 from tracking.face.detect import (
     DEFAULT_ANGLES,
     candidates,
+    halve,
     match_detections,
     non_max_suppression,
     pyramid_levels,
@@ -77,6 +78,7 @@ __all__ = [
     "jitter_crops",
     "fit_weights",
     "fit_model",
+    "fit_prefilter",
     "train_default",
     "DETECT_SETTINGS",
     "MATCH",
@@ -550,6 +552,62 @@ def fit_model(
     return model.replace(cross_components=min(int(cross_components), model.n_components))
 
 
+def fit_prefilter(
+    model: EigenfaceModel,
+    faces,
+    mining_images: Sequence[np.ndarray],
+    *,
+    n_components: int = 8,
+    cross_components: int = 0,
+    pass_rate: float = 0.995,
+    rounds: int = 3,
+    jitter_copies: int = 2,
+    seed: int = 0,
+) -> tuple[EigenfaceModel, dict]:
+    """Give a calibrated model a detection prefilter (a two-stage cascade).
+
+    The prefilter is a small eigenface model on the faces at half resolution (:func:`halve` of
+    the crops: ``h // 2 x w // 2`` pixels, no Laplacian space, the same mask scaled), with
+    feature weights learned like :func:`fit_weights` against the same mining images. Its threshold
+    passes ``pass_rate`` of the (jittered) training faces that the full model accepts, so the
+    cascade finds what the full model finds, less about ``1 - pass_rate``, while the full
+    features are computed only at the prefilter's local maxima.
+
+    Parameters
+    ----------
+    model : EigenfaceModel with weights and a threshold
+    faces : (N, h, w) aligned face crops (those the model was trained on)
+    mining_images : as for :func:`fit_weights`
+    n_components, cross_components : int, eigenfaces of the prefilter, and see
+        :attr:`~EigenfaceModel.cross_components`
+    pass_rate : float in (0, 1)
+    rounds, jitter_copies, seed : as for :func:`fit_weights`
+
+    Returns
+    -------
+    model : the model with :attr:`~EigenfaceModel.prefilter` set
+    notes : dict (JSON-able)
+    """
+    if math.isnan(model.threshold) or model.weights is None:
+        raise InputError("fit_prefilter: the model needs learned weights and a calibrated threshold first")
+    if not 0.0 < pass_rate < 1.0:
+        raise InputError(f"fit_prefilter: pass_rate must be in (0, 1), got {pass_rate}")
+    X = as_crops(faces, model.patch_shape, name="faces")
+    pf = fit_model(halve(X), n_components=n_components, n_laplacian_components=0, detrend=model.detrend,
+                   min_std=model.min_std, mask=model.mask is not None and not model.mask.all(),
+                   cross_components=cross_components)
+    pf, notes = fit_weights(pf, halve(X), mining_images, rounds=rounds, jitter_copies=jitter_copies, seed=seed)
+    J = np.concatenate([X, jitter_crops(X, jitter_copies, seed + 1)])
+    accepted = J[model.score(J) >= model.threshold]
+    if len(accepted) == 0:
+        raise InputError("fit_prefilter: the model accepts none of the training faces; nothing to set the threshold on")
+    sp = pf.score(halve(accepted))
+    thr = float(np.quantile(sp[np.isfinite(sp)], 1.0 - pass_rate))
+    notes = {"n_components": pf.n_components, "pass_rate": float(pass_rate), "threshold": round(thr, 5),
+             "n_faces_accepted": int(len(accepted)), "learned_weights": notes}
+    return model.replace(prefilter=pf.with_threshold(thr)), notes
+
+
 def train_default(
     output_path: str | os.PathLike | None = None,
     *,
@@ -568,6 +626,10 @@ def train_default(
     false_positives_per_frame: float = 0.05,
     frame_pixels: int = 320 * 240,
     margin: float = 0.0,
+    prefilter: bool = True,
+    prefilter_components: int = 16,
+    prefilter_cross_components: int = 8,
+    prefilter_pass_rate: float = 0.99,
     seed: int = 0,
 ) -> dict:
     """Build the default eigenface model and write it.
@@ -607,6 +669,10 @@ def train_default(
         Bootstrapping rounds of :func:`fit_weights`.
     false_positives_per_frame, frame_pixels, margin
         See :func:`calibrate_threshold`.
+    prefilter : bool
+        Give the model a detection prefilter (:func:`fit_prefilter`, after the threshold), with
+        ``prefilter_components`` eigenfaces, ``prefilter_cross_components`` and
+        ``prefilter_pass_rate``.
     seed : int
 
     Returns
@@ -664,6 +730,11 @@ def train_default(
         summary["extra_training_recall_at_threshold"] = round(float(np.mean(model.score(ex) >= thr)), 4)
     model = model.with_threshold(thr)
     summary["lfw_evaluation"] = evaluate_lfw(model)
+    if prefilter:
+        model, summary["prefilter"] = fit_prefilter(model, faces, negs[0::2] + list(mining_images),
+                                                    n_components=prefilter_components,
+                                                    cross_components=prefilter_cross_components,
+                                                    pass_rate=prefilter_pass_rate, seed=seed)
     model = model.with_threshold(thr, calibration=notes, learned_weights=weight_notes,
                                  summary={k: v for k, v in summary.items() if k not in ("calibration", "learned_weights")})
     path = Path(output_path) if output_path is not None else DEFAULT_MODEL_PATH

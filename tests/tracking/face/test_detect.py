@@ -17,13 +17,21 @@ from tracking.face.detect import (
     candidates,
     detect,
     detect_files,
+    halve,
     match_detections,
     non_max_suppression,
     pyramid_scales,
     score_map,
 )
 from tracking.face.eigenfaces import EigenfaceModel, load_default
-from tracking.face.train import face_mask, fit_weights, lfw_training_faces, negative_images
+from tracking.face.train import (
+    face_mask,
+    fit_prefilter,
+    fit_weights,
+    lfw_evaluation_split,
+    lfw_training_faces,
+    negative_images,
+)
 
 #: The astronaut's face in skimage.data.astronaut() (512 x 512), (x, y, w, h) pixels: the
 #: lfw_subset-style box (tracking.face.train.box_from_landmarks) of the eye centres (203, 102) and
@@ -200,3 +208,49 @@ def test_rolled_faces_are_found_with_rotations():
     best = both[0][np.argmax(np.where(near(both[0]), both[1], -np.inf))]
     assert np.hypot(*(best[:2] + best[2:] / 2 - [200.0, 110.0])) < 6.0  # mapped back onto the face
     assert crop_box(img, truth[0]).shape == (25, 25)
+
+
+def test_halve_averages_two_by_two_blocks():
+    a = np.arange(5 * 7, dtype=float).reshape(5, 7)
+    h = halve(a)
+    assert h.shape == (2, 3)  # the odd last row and column are dropped
+    assert h[1, 2] == pytest.approx(a[2:4, 4:6].mean())
+    assert halve(np.stack([a, 2 * a])).shape == (2, 2, 3)
+
+
+@pytest.fixture(scope="module")
+def cascade_model(small_model):
+    faces = lfw_training_faces()
+    m = small_model.with_threshold(float(np.quantile(small_model.score(faces), 0.2)))
+    m, notes = fit_prefilter(m, faces, negative_images()[:2], n_components=6, cross_components=3, pass_rate=0.98, rounds=1)
+    return m, notes
+
+
+def test_cascade_finds_what_the_full_scan_finds(cascade_model):
+    m, notes = cascade_model
+    assert m.prefilter.patch_shape == (12, 12) and np.isfinite(m.prefilter.threshold)
+    assert notes["n_faces_accepted"] > 0
+    rng = np.random.default_rng(1)
+    img = cv2.GaussianBlur(rng.random((120, 160)).astype(np.float32), (0, 0), 3) * 0.5 + 0.25
+    face = cv2.resize(lfw_training_faces()[10].astype(np.float32), (50, 50), interpolation=cv2.INTER_AREA)
+    img[31:81, 57:107] = face
+    full_b, full_s = candidates(img, m, m.threshold, min_size=40, stride=1)
+    cas_b, cas_s = candidates(img, m, m.threshold, min_size=40, stride=2)
+    assert len(cas_b) and len(cas_b) <= len(full_b)
+    # the best window is the same, and every cascade score is the full model's exact score
+    assert np.allclose(full_b[np.argmax(full_s)], cas_b[np.argmax(cas_s)])
+    assert cas_s.max() == pytest.approx(full_s.max(), abs=1e-4)
+    # without the prefilter the stride-2 scan is the old coarse-grid one; it finds the same face
+    b2, s2 = candidates(img, m.replace(prefilter=None), m.threshold, min_size=40, stride=2)
+    assert np.allclose(b2[np.argmax(s2)], cas_b[np.argmax(cas_s)])
+
+
+def test_prefilter_passes_most_held_out_faces_the_model_accepts(cascade_model):
+    m, _ = cascade_model
+    held = lfw_evaluation_split()[0]
+    acc = held[m.score(held) >= m.threshold]
+    assert len(acc) >= 10
+    assert np.mean(m.prefilter.score(halve(acc)) >= m.prefilter.threshold) >= 0.8
+    # it is a filter: it rejects most face-free windows
+    neg = lfw_evaluation_split()[1]
+    assert np.mean(m.prefilter.score(halve(neg)) >= m.prefilter.threshold) < 0.5

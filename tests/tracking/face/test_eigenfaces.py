@@ -233,3 +233,24 @@ def test_default_model_loads():
     assert np.isfinite(m.threshold)
     assert m.weights is not None and m.laplacian is not None
     assert m.info["training_data"]["lfw_subset_faces"] == "0-69"
+
+
+def test_save_load_round_trip_with_a_prefilter(tmp_path):
+    faces = lfw_training_faces()
+    m = EigenfaceModel.fit(faces[:60], n_components=5, mask=face_mask())
+    m, _ = fit_weights(m, faces[:60], negative_images()[:2], rounds=1, samples_per_level=50)
+    small = faces[:60, :24, :24].reshape(60, 12, 2, 12, 2).mean(axis=(2, 4))
+    pf = EigenfaceModel.fit(small, n_components=4, mask=face_mask((12, 12)))
+    pf, _ = fit_weights(pf, small, negative_images()[:2], rounds=1, samples_per_level=50)
+    m = m.with_threshold(0.5).replace(prefilter=pf.with_threshold(-1.0))
+    m2 = EigenfaceModel.load(m.save(tmp_path / "m.npz"))
+    assert m2.prefilter is not None and m2.prefilter.threshold == -1.0
+    assert np.array_equal(m2.prefilter.score(small), pf.score(small))
+    assert np.array_equal(m2.score(faces[60:]), m.score(faces[60:]))
+    # a prefilter must be half the window, weighted, calibrated, and not nested
+    with pytest.raises(ShapeError, match="prefilter"):
+        m.replace(prefilter=m.replace(prefilter=None))
+    with pytest.raises(InputError, match="prefilter"):
+        m.replace(prefilter=pf)  # no threshold
+    with pytest.raises(InputError, match="prefilter"):
+        m.replace(prefilter=m.prefilter.replace(prefilter=m.prefilter))

@@ -1,0 +1,138 @@
+"""The eigenface model file: ``.npz``, format ``markerless.eigenfaces``, version 1.
+
+One flat ``.npz`` (no pickles): ``format``, ``version``, ``patch_shape``, ``detrend``, ``min_std``,
+``threshold``, ``info`` (JSON text), ``mask``, ``cross_components``; per face space
+(``intensity``, optionally ``laplacian``) ``<space>_mean``, ``_basis``, ``_eigenvalues``, ``_rho``;
+with learned weights ``weights_lo``, ``_hi``, ``_centre``, ``_scale``, ``_weights``, ``_bias``.
+A detection prefilter (:attr:`~tracking.face.eigenfaces.EigenfaceModel.prefilter`) is stored the
+same way under the prefix ``prefilter/`` (files without one read as before).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from capture.errors import FileFormatError, InputError, ShapeError
+from capture.jsonfile import atomic_path
+from tracking.face.eigenfaces import MODEL_FORMAT, MODEL_VERSION, EigenfaceModel, FaceSpace, FeatureWeights
+
+__all__ = ["save_model", "load_model", "PREFILTER_PREFIX"]
+
+PREFILTER_PREFIX = "prefilter/"
+_REQUIRED = ("patch_shape", "detrend", "min_std", "threshold", "info", "intensity_mean", "intensity_basis",
+             "intensity_eigenvalues", "intensity_rho")
+
+
+def _arrays(model: EigenfaceModel, prefix: str = "") -> dict[str, np.ndarray]:
+    a = {
+        "patch_shape": np.array(model.patch_shape, np.int64),
+        "detrend": np.array(model.detrend),
+        "min_std": np.array(model.min_std),
+        "threshold": np.array(model.threshold),
+        "info": np.array(json.dumps(model.info, sort_keys=True)),
+        "mask": model.mask,
+        "cross_components": np.array(model.cross_components, np.int64),
+    }
+    for name, sp in (("intensity", model.intensity), ("laplacian", model.laplacian)):
+        if sp is not None:
+            for k in ("mean", "basis", "eigenvalues"):
+                a[f"{name}_{k}"] = getattr(sp, k)
+            a[f"{name}_rho"] = np.array(sp.rho)
+    if model.weights is not None:
+        for k in ("lo", "hi", "centre", "scale", "weights"):
+            a[f"weights_{k}"] = getattr(model.weights, k)
+        a["weights_bias"] = np.array(model.weights.bias)
+    out = {prefix + k: v for k, v in a.items()}
+    if model.prefilter is not None:
+        out.update(_arrays(model.prefilter, prefix + PREFILTER_PREFIX))
+    return out
+
+
+def save_model(model: EigenfaceModel, path: str | os.PathLike) -> Path:
+    """Write an eigenface model (and its prefilter) as ``.npz``, atomically.
+
+    Returns
+    -------
+    Path
+    """
+    path = Path(path)
+    arrays = {"format": np.array(MODEL_FORMAT), "version": np.array(MODEL_VERSION), **_arrays(model)}
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez_compressed(f, **arrays)
+    return path
+
+
+def _model(d: dict, path: Path, prefix: str) -> EigenfaceModel:
+    for k in _REQUIRED:
+        if prefix + k not in d:
+            raise FileFormatError(path, "missing field", field=prefix + k)
+
+    def g(k):
+        return d[prefix + k]
+
+    def space(name):
+        if f"{prefix}{name}_mean" not in d:
+            return None
+        return FaceSpace(g(f"{name}_mean"), g(f"{name}_basis"), g(f"{name}_eigenvalues"), float(g(f"{name}_rho")))
+
+    weights = None
+    if prefix + "weights_weights" in d:
+        weights = FeatureWeights(*(g(f"weights_{k}") for k in ("lo", "hi", "centre", "scale", "weights")), float(g("weights_bias")))
+    has_prefilter = any(k.startswith(prefix + PREFILTER_PREFIX) for k in d)
+    return EigenfaceModel(
+        patch_shape=tuple(int(v) for v in g("patch_shape")),
+        intensity=space("intensity"),
+        laplacian=space("laplacian"),
+        weights=weights,
+        detrend=str(g("detrend")),
+        min_std=float(g("min_std")),
+        threshold=float(g("threshold")),
+        info=json.loads(str(g("info"))),
+        mask=g("mask").astype(bool) if prefix + "mask" in d else None,
+        cross_components=int(g("cross_components")) if prefix + "cross_components" in d else 0,
+        prefilter=_model(d, path, prefix + PREFILTER_PREFIX) if has_prefilter else None,
+    )
+
+
+def load_model(path: str | os.PathLike) -> EigenfaceModel:
+    """Read a model written by :func:`save_model`.
+
+    Raises
+    ------
+    FileFormatError
+        Missing file, not an ``.npz`` of this format, another version, a missing field, or
+        inconsistent arrays.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileFormatError(path, "no such eigenface model file; build one with `markerless train-eigenfaces`")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            d = {k: z[k] for k in z.files}
+    except Exception as e:  # zipfile / pickle / value errors all mean "not our file"
+        raise FileFormatError(path, f"not a readable .npz eigenface model ({type(e).__name__}: {e})") from None
+    fmt = str(d["format"]) if "format" in d else ""
+    if fmt != MODEL_FORMAT:
+        raise FileFormatError(path, f"expected format {MODEL_FORMAT!r}, got {fmt or 'none'!r}", field="format")
+    try:
+        version = int(d["version"]) if "version" in d else None
+    except (TypeError, ValueError):
+        version = None
+    if version != MODEL_VERSION:
+        raise FileFormatError(
+            path,
+            f"model version {version} is not supported (this program reads version {MODEL_VERSION}); "
+            "rebuild it with `markerless train-eigenfaces`",
+            field="version",
+        )
+    try:
+        return _model(d, path, "")
+    except FileFormatError:
+        raise
+    except (InputError, ShapeError, ValueError, KeyError, TypeError) as e:
+        raise FileFormatError(path, f"inconsistent model: {e}") from None
