@@ -1,8 +1,7 @@
 """Eigenfaces against OpenCV: detection (time, recall, false positives) and identification.
 
 Detection: the shipped eigenface model (tracking.face.detect.detect, with its default in-plane
-rotations and upright only; with its prefilter cascade, and, for comparison, scanning every level
-with the full model on the stride-2 grid) and OpenCV's
+rotations and upright only; and with its prefilter, detect(cascade=True)) and OpenCV's
 haarcascade_frontalface_default (scaleFactor 1.1, minNeighbors 5), both with a 40 px minimum
 face, on the same 640 x 480 synthetic frames (a rendered Candide head of 60-200 px over a "room"
 or a cluttered background, plus frames without a head). A detection finds the head when its
@@ -63,19 +62,17 @@ def detection_rows() -> list[dict]:
     casc = cv2.CascadeClassifier(cv2.data.haarcascades + "haarcascade_frontalface_default.xml")
     frames = _frames()
 
-    full = model.replace(prefilter=None)
-
     def ours(img):
         return [d.box for d in detect(img, model, min_size=40)]
 
     def ours_upright(img):
         return [d.box for d in detect(img, model, min_size=40, angles=(0.0,))]
 
-    def ours_full(img):
-        return [d.box for d in detect(img, full, min_size=40)]
+    def ours_cascade(img):
+        return [d.box for d in detect(img, model, min_size=40, cascade=True)]
 
-    def ours_full_upright(img):
-        return [d.box for d in detect(img, full, min_size=40, angles=(0.0,))]
+    def ours_cascade_upright(img):
+        return [d.box for d in detect(img, model, min_size=40, angles=(0.0,), cascade=True)]
 
     def haar(img):
         g = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
@@ -85,8 +82,8 @@ def detection_rows() -> list[dict]:
     for bg, (heads, empty) in frames.items():
         detectors = [("eigenfaces (ours, rolls -10/0/10 deg)", ours), ("eigenfaces (ours, upright only)", ours_upright)]
         if model.prefilter is not None:
-            detectors += [("eigenfaces, no prefilter (rolls -10/0/10 deg)", ours_full),
-                          ("eigenfaces, no prefilter (upright only)", ours_full_upright)]
+            detectors += [("eigenfaces, cascade (rolls -10/0/10 deg)", ours_cascade),
+                          ("eigenfaces, cascade (upright only)", ours_cascade_upright)]
         for name, fn in detectors + [("OpenCV Haar frontalface_default", haar)]:
             fn(heads[0].image)  # warm-up
             t0 = time.perf_counter()

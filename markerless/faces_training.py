@@ -735,8 +735,10 @@ def train_default_model(
         Synthetic face takes (:func:`take_face_frames`, two frames of each, every camera) whose
         heads become training crops and whose frames join the weight-learning frames; and takes
         (one frame each, other seeds) whose frames join the threshold frames. Their heads are lit,
-        placed and seen in their rooms exactly as in ``markerless synth`` takes; their seeds are
-        far from any a test gives.
+        placed and seen in their rooms exactly as in ``markerless synth`` takes; their seeds
+        (consecutive from :data:`TAKE_TRAIN_SEED_BASE` ``+ 2000 seed``, the threshold's 1000 higher;
+        at most 1000 of each) are far from any a test gives. (Their heads follow the seeds' own
+        mix of skin tones, about one dark-skinned head in five, not :func:`balanced_identities`.)
     **train_kwargs
         Passed to :func:`tracking.face.train.train_default`.
 
@@ -752,8 +754,11 @@ def train_default_model(
               "n_rooms": n_rooms, **pose}
     mining = training_frames("mining", seed, **frames)
     calib = training_frames("calibration", seed, **frames)
-    takes = take_face_frames(n_takes, 2, 2 * int(seed))
-    calib_takes = take_face_frames(n_calibration_takes, 1, 2 * int(seed) + 1)
+    if not (0 <= n_takes <= 1000 and 0 <= n_calibration_takes <= 1000):
+        raise InputError(f"n_takes and n_calibration_takes must be 0..1000, got {n_takes}, {n_calibration_takes}")
+    base = TAKE_TRAIN_SEED_BASE + 2000 * int(seed)  # takes: base + k; threshold takes: base + 1000 + k
+    takes = take_face_frames(range(base, base + n_takes), 2)
+    calib_takes = take_face_frames(range(base + 1000, base + 1000 + n_calibration_takes), 1)
     if takes:
         crops = np.concatenate([crops, np.stack([crop_face(img, lm) for img, lm in takes])])
     mining += [(img, box_from_landmarks(lm)[None]) for img, lm in takes]
@@ -820,18 +825,20 @@ def truth_face_boxes(take_folder: str | os.PathLike) -> dict[str, np.ndarray]:
             for name, v in lm.items()}
 
 
-#: Take seeds of :func:`take_face_frames` start here: far from the seeds tests and users give
-#: ``markerless synth`` (a take's head, room, motion and light all follow its seed).
+#: Seeds of the synthetic face takes :func:`train_default_model` learns from start here (those for
+#: the threshold 1000 higher): far from the seeds tests and users give ``markerless synth`` (a
+#: take's head, room, motion and light all follow its seed).
 TAKE_TRAIN_SEED_BASE = 6_000_000
 
 
-def take_face_frames(n_takes: int, frames_per_take: int = 3, seed: int = 0, *, seconds: float = 3.0) -> list:
+def take_face_frames(take_seeds: Sequence[int], frames_per_take: int = 3, *, seconds: float = 3.0) -> list:
     """Frames of synthetic face takes as ``markerless synth`` renders them, with their heads' landmarks.
 
-    Takes alternate face-mono and face-stereo; take ``k`` has seed ``TAKE_TRAIN_SEED_BASE +
-    1000 * seed + k`` and shows ``frames_per_take`` frames drawn at random from its ``seconds``
-    (every camera of each). The frames are the take's renders with its sensor noise, before video
-    encoding.
+    Take ``k`` is a face-mono take for even ``k`` and a face-stereo one for odd ``k``, with seed
+    ``take_seeds[k]`` (its head, room, motion and light), and shows ``frames_per_take`` frames
+    drawn at random from its ``seconds`` (every camera of each). The frames are the take's renders
+    with its sensor noise, before video encoding. Training uses seeds from
+    :data:`TAKE_TRAIN_SEED_BASE` up.
 
     Returns
     -------
@@ -839,11 +846,10 @@ def take_face_frames(n_takes: int, frames_per_take: int = 3, seed: int = 0, *, s
     """
     from markerless.synthetic.presets import SynthOptions, render_plan_frame, scene_plan
 
-    if n_takes < 0 or frames_per_take < 1:
-        raise InputError(f"take_face_frames: need n_takes >= 0 and frames_per_take >= 1, got {n_takes}, {frames_per_take}")
+    if frames_per_take < 1:
+        raise InputError(f"take_face_frames: need frames_per_take >= 1, got {frames_per_take}")
     out = []
-    for k in range(int(n_takes)):
-        take_seed = TAKE_TRAIN_SEED_BASE + 1000 * int(seed) + k
+    for k, take_seed in enumerate(int(v) for v in take_seeds):
         preset = ("face-mono", "face-stereo")[k % 2]
         plan = scene_plan(SynthOptions(preset, seed=take_seed, seconds=float(seconds)))
         lm = track_landmarks(plan.rig.cameras, plan.face_track)

@@ -158,9 +158,9 @@ def test_take_face_frames_are_the_takes_renders(tmp_path):
     from markerless.synthetic.presets import SynthOptions, scene_plan, synthesize
     from tracking.face.train import box_from_landmarks
 
-    frames = take_face_frames(2, 1, seconds=0.2)
+    seed = TAKE_TRAIN_SEED_BASE + 1
+    frames = take_face_frames([seed - 1, seed], 1, seconds=0.2)
     assert len(frames) == 1 + 2  # a mono take, then a stereo one
-    seed = TAKE_TRAIN_SEED_BASE + 1  # the stereo take
     plan = scene_plan(SynthOptions("face-stereo", seed=seed, seconds=0.2))
     assert plan.n_frames == 6 and len(plan.rig.cameras) == 2
     synthesize(tmp_path / "take", SynthOptions("face-stereo", seed=seed, seconds=0.2))
@@ -173,4 +173,4 @@ def test_take_face_frames_are_the_takes_renders(tmp_path):
     # the video is the same render after H.264 at crf 18: close, not equal
     assert np.mean(np.abs(video.astype(float) - img.astype(float))) < 3.0
     with pytest.raises(InputError):
-        take_face_frames(1, 0)
+        take_face_frames([seed], 0)

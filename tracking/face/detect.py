@@ -380,16 +380,19 @@ def candidates(
     stride: int = 2,
     coarse_margin: float = 1.5,
     angles: Sequence[float] = (0.0,),
+    cascade: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """All local-maximum windows of the pyramid that score at least ``threshold`` (before NMS).
 
     With ``stride`` 2 every level is first scored on a grid of step 2 (direct convolutions);
     local maxima there within ``coarse_margin`` of the threshold are refined to the best window
     within a pixel, scored exactly by :meth:`EigenfaceModel.score`. A model with a
-    :attr:`~EigenfaceModel.prefilter` (a cascade) is scanned on that grid by the prefilter
-    instead, at half resolution (:func:`halve`): the full model scores the windows at its local
-    maxima above its own threshold, and refines those within ``coarse_margin`` the same way. With ``stride`` 1 every window is
-    scored by the full model (FFT correlations), prefilter or not.
+    :attr:`~EigenfaceModel.prefilter` can be scanned on that grid by the prefilter instead
+    (``cascade=True``), at half resolution (:func:`halve`): each of its local maxima above its
+    own threshold is refined to the best full-model window within 2 pixels (``coarse_margin``
+    is unused).
+    With ``stride`` 1 every window is scored by the full model (FFT correlations), prefilter or
+    not.
 
     Parameters
     ----------
@@ -401,6 +404,12 @@ def candidates(
         See :func:`pyramid_scales`.
     stride : {1, 2}
     coarse_margin : float, score units
+    cascade : bool
+        Scan with the model's prefilter (stride 2 only). Measured with the shipped model (see
+        BENCHMARKS.md): a little better on the synthetic face takes (recall 0.79 against 0.77,
+        fewer false positives), but *slower* on 640 x 480 frames (1.2 s against 0.8 s with the
+        rotations: the refinement of its many maxima costs more than the full maps it saves), and
+        it misses the face in skimage's astronaut photo: off by default.
     angles : sequence of float, degrees
         In-plane rotations searched: the image is also scanned rotated about its centre by each
         angle (counter-clockwise), for heads rolled that way; boxes are mapped back (their
@@ -411,6 +420,8 @@ def candidates(
     boxes : (N, 4) float64, (x, y, w, h) pixels
     scores : (N,) float64
     """
+    if cascade and model.prefilter is None:
+        raise InputError("cascade: this eigenface model has no prefilter; rebuild it with `markerless train-eigenfaces`")
     grey = as_grey(image, name="image")
     if not np.all(np.isfinite(grey)):
         raise InputError("image: contains NaN or infinite values; give a finite image")
@@ -425,7 +436,8 @@ def candidates(
         if a != 0.0:
             M = cv2.getRotationMatrix2D(centre, a, 1.0)
             g = cv2.warpAffine(grey, M, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        b, sc = _candidates_upright(g, model, threshold, min_size, max_size, scale_step, stride, coarse_margin)
+        b, sc = _candidates_upright(g, model, threshold, min_size, max_size, scale_step, stride, coarse_margin,
+                                    cascade)
         if a != 0.0 and len(b):
             Mi = cv2.getRotationMatrix2D(centre, -a, 1.0)
             c = b[:, :2] + b[:, 2:] / 2 - 0.5  # pixel-centre coordinates of the box centres
@@ -455,11 +467,10 @@ def halve(images) -> np.ndarray:
     return a.reshape(*a.shape[:-2], H, 2, W, 2).mean(axis=(-3, -1))
 
 
-def _prefiltered(model: EigenfaceModel, level: np.ndarray, threshold: float, coarse_margin: float):
-    """Cascade: local maxima of the prefilter's score at half resolution that pass its threshold;
-    the full model scores each one's window, and those within ``coarse_margin`` of ``threshold``
-    are refined to the best window within a pixel. None when the level is too small for the
-    prefilter."""
+def _prefiltered(model: EigenfaceModel, level: np.ndarray):
+    """Cascade: local maxima of the prefilter's score at half resolution that pass its threshold,
+    each refined to the best full-model window within 2 pixels of it; None when the level is too
+    small for the prefilter."""
     pf = model.prefilter
     half = halve(level)
     if half.shape[0] < pf.patch_shape[0] or half.shape[1] < pf.patch_shape[1]:
@@ -468,19 +479,15 @@ def _prefiltered(model: EigenfaceModel, level: np.ndarray, threshold: float, coa
     pm = pf._combine(pf._features(y, r, None, None, None))
     pm[~ok] = -np.inf
     rr, cc = _local_maxima(pm, pf.threshold)
-    rr, cc = 2 * rr, 2 * cc
-    level = level.astype(np.float64)
-    h, w = model.patch_shape
-    win = np.lib.stride_tricks.sliding_window_view(level, (h, w))
-    rr, cc = np.minimum(rr, level.shape[0] - h), np.minimum(cc, level.shape[1] - w)
-    first = model.score(win[rr, cc]) if len(rr) else np.zeros(0)
-    near = np.nan_to_num(first, nan=-np.inf) >= threshold - coarse_margin
-    if not near.any():
-        return rr[:0], cc[:0], first[:0]
-    return _refine(model, level, rr[near], cc[near], 2)
+    if len(rr) == 0:
+        return rr, cc, np.zeros(0)
+    # +-2 pixels, not 1: the prefilter's maximum is often a pixel or two from the full model's
+    # (measured on 630 frames of synthetic face takes: +-1 found 0.748 of the faces, +-2 0.792,
+    # and the full model's stride-2 scan 0.765)
+    return _refine(model, level.astype(np.float64), 2 * rr, 2 * cc, 3)
 
 
-def _candidates_upright(grey, model, threshold, min_size, max_size, scale_step, stride, coarse_margin):
+def _candidates_upright(grey, model, threshold, min_size, max_size, scale_step, stride, coarse_margin, cascade):
     """:func:`candidates` without rotations."""
     if int(stride) not in (1, 2):
         raise InputError(f"stride: expected 1 or 2, got {stride}")
@@ -490,7 +497,7 @@ def _candidates_upright(grey, model, threshold, min_size, max_size, scale_step, 
     boxes, scores = [], []
     for level in pyramid_levels(grey, model.patch_shape, min_size=min_size, max_size=max_size, scale_step=scale_step):
         lh, lw = level.shape
-        found = _prefiltered(model, level, threshold, coarse_margin) if stride == 2 and model.prefilter is not None else None
+        found = _prefiltered(model, level) if cascade and stride == 2 else None
         if found is not None:
             r, c, sc = found
         elif stride == 1:
@@ -638,6 +645,7 @@ def detect(
     max_detections: int | None = None,
     stride: int = 2,
     angles: Sequence[float] = DEFAULT_ANGLES,
+    cascade: bool = False,
 ) -> list[Detection]:
     """Find faces in an image.
 
@@ -661,6 +669,8 @@ def detect(
     angles : sequence of float, degrees
         In-plane rotations searched (see :func:`candidates`); the shipped model's threshold is
         calibrated with the default :data:`DEFAULT_ANGLES`, and ``(0,)`` is three times faster.
+    cascade : bool
+        Scan with the model's prefilter first (see :func:`candidates`).
 
     Returns
     -------
@@ -680,7 +690,7 @@ def detect(
     if math.isnan(thr):
         raise InputError("detect: the model has no calibrated threshold; pass threshold= or calibrate the model")
     boxes, scores = candidates(grey, model, thr, min_size=min_size, max_size=max_size, scale_step=scale_step, stride=stride,
-                               angles=angles)
+                               angles=angles, cascade=cascade)
     keep = non_max_suppression(boxes, scores, iou=nms_iou)
     if max_detections is not None:
         keep = keep[: int(max_detections)]

@@ -235,14 +235,17 @@ def test_cascade_finds_what_the_full_scan_finds(cascade_model):
     face = cv2.resize(lfw_training_faces()[10].astype(np.float32), (50, 50), interpolation=cv2.INTER_AREA)
     img[31:81, 57:107] = face
     full_b, full_s = candidates(img, m, m.threshold, min_size=40, stride=1)
-    cas_b, cas_s = candidates(img, m, m.threshold, min_size=40, stride=2)
+    cas_b, cas_s = candidates(img, m, m.threshold, min_size=40, stride=2, cascade=True)
     assert len(cas_b) and len(cas_b) <= len(full_b)
     # the best window is the same, and every cascade score is the full model's exact score
     assert np.allclose(full_b[np.argmax(full_s)], cas_b[np.argmax(cas_s)])
     assert cas_s.max() == pytest.approx(full_s.max(), abs=1e-4)
-    # without the prefilter the stride-2 scan is the old coarse-grid one; it finds the same face
-    b2, s2 = candidates(img, m.replace(prefilter=None), m.threshold, min_size=40, stride=2)
+    # without the cascade the stride-2 scan is the coarse-grid one; it finds the same face
+    b2, s2 = candidates(img, m, m.threshold, min_size=40, stride=2)
     assert np.allclose(b2[np.argmax(s2)], cas_b[np.argmax(cas_s)])
+    assert [d.box for d in detect(img, m, cascade=True)][:1] == [tuple(float(v) for v in cas_b[np.argmax(cas_s)])]
+    with pytest.raises(InputError, match="prefilter"):
+        detect(img, m.replace(prefilter=None), cascade=True)
 
 
 def test_prefilter_passes_most_held_out_faces_the_model_accepts(cascade_model):
