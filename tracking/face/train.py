@@ -569,9 +569,10 @@ def fit_prefilter(
     The prefilter is a small eigenface model on the faces at half resolution (:func:`halve` of
     the crops: ``h // 2 x w // 2`` pixels, no Laplacian space, the same mask scaled), with
     feature weights learned like :func:`fit_weights` against the same mining images. Its threshold
-    passes ``pass_rate`` of the (jittered) training faces that the full model accepts, so the
-    cascade finds what the full model finds, less about ``1 - pass_rate``, while the full
-    features are computed only at the prefilter's local maxima.
+    passes ``pass_rate`` of the (jittered) training faces that the full model accepts; the full
+    features are then computed only near the prefilter's local maxima. Faces unlike the training
+    faces can score lower there: with the shipped model the cascade misses the face in skimage's
+    astronaut photo, and it is not faster (see :func:`tracking.face.detect.candidates`).
 
     Parameters
     ----------
