@@ -197,7 +197,7 @@ def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, fr
     model was built). Boxes are x, y, width, height in pixels; a score is higher for more
     face-like windows. SOURCES are image files or videos (every frame, or every N-th).
     """
-    from tracking.face.detect import iter_detect_files
+    from tracking.face.detect_files import iter_detect_files
     from tracking.face.eigenfaces import EigenfaceModel, load_default
 
     model = EigenfaceModel.load(model_path) if model_path else load_default()

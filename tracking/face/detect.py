@@ -21,16 +21,14 @@ third of the way down, mouth about 70 %, see :data:`tracking.face.train.CROP_LAN
 from __future__ import annotations
 
 import math
-import os
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import cv2
 import numpy as np
 import scipy.fft as sfft
 
-from capture.errors import FileFormatError, InputError, ShapeError
+from capture.errors import InputError, ShapeError
 from tracking.face.eigenfaces import EigenfaceModel, as_grey, laplacian, load_default
 
 __all__ = [
@@ -45,9 +43,6 @@ __all__ = [
     "match_detections",
     "non_max_suppression",
     "detect",
-    "detect_files",
-    "iter_detect_files",
-    "IMAGE_EXTENSIONS",
     "DEFAULT_ANGLES",
 ]
 
@@ -55,7 +50,6 @@ __all__ = [
 #: as a turned and tilted head is) by up to about 15 degrees either way.
 DEFAULT_ANGLES = (-10.0, 0.0, 10.0)
 
-IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp")
 
 
 @dataclass(frozen=True)
@@ -695,119 +689,3 @@ def detect(
     if max_detections is not None:
         keep = keep[: int(max_detections)]
     return [Detection(tuple(float(v) for v in boxes[k]), float(scores[k])) for k in keep]
-
-
-def _read_image(path: Path) -> np.ndarray:
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise FileFormatError(path, "cannot read this image (missing, empty or not an image OpenCV can decode)")
-    if img.size == 0:
-        raise FileFormatError(path, "the image is empty")
-    return img
-
-
-def iter_detect_files(
-    paths: Iterable[str | os.PathLike],
-    model: EigenfaceModel | None = None,
-    *,
-    frame_step: int = 1,
-    max_frames: int | None = None,
-    progress: bool = False,
-    **detect_kwargs,
-) -> Iterator[dict]:
-    """Detect faces in image files and the frames of video files, one result at a time.
-
-    Parameters
-    ----------
-    paths : iterable of paths; videos are recognised by extension
-        (:data:`capture.video.VIDEO_EXTENSIONS`), everything else is read as an image.
-    model : EigenfaceModel, optional
-    frame_step : int
-        Use every ``frame_step``-th frame of videos.
-    max_frames : int, optional
-        Stop each video after this many frames used.
-    progress : bool
-        A progress bar on stderr per video.
-    **detect_kwargs
-        Passed to :func:`detect` (``threshold``, ``min_size``, ``max_size``, ``scale_step``, ...).
-
-    Yields
-    ------
-    result : dict
-        ``{"source": str(path), "frame": i, "video": bool, "detections": [{"box": [x, y, w, h],
-        "score": s}, ...]}`` per image (frame 0) or video frame, detections best first.
-
-    Raises
-    ------
-    FileFormatError
-        A missing or unreadable image or video (naming it); results already yielded stand.
-    """
-    from capture.video import VIDEO_EXTENSIONS, VideoReader
-
-    model = load_default() if model is None else model
-    step = max(int(frame_step), 1)
-    for p in paths:
-        path = Path(p)
-        if path.suffix.lower() not in VIDEO_EXTENSIONS:
-            dets = detect(_read_image(path), model, **detect_kwargs)
-            yield {"source": str(path), "frame": 0, "video": False, "detections": [d.to_dict() for d in dets]}
-            continue
-        if not path.is_file():
-            raise FileFormatError(path, "no such video file")
-        used = 0
-        with VideoReader(path) as reader:
-            bar = _progress_bar(progress, reader, path, step, max_frames)
-            try:
-                for i, frame in enumerate(reader):
-                    if i % step:
-                        continue
-                    dets = detect(frame, model, **detect_kwargs)
-                    yield {"source": str(path), "frame": i, "video": True, "detections": [d.to_dict() for d in dets]}
-                    used += 1
-                    if bar is not None:
-                        bar.advance(bar.task_ids[0])
-                    if max_frames is not None and used >= max_frames:
-                        break
-            finally:
-                if bar is not None:
-                    bar.stop()
-
-
-def _progress_bar(enabled: bool, reader, path: Path, step: int, max_frames: int | None):
-    if not enabled:
-        return None
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-    n = reader.info.n_frames
-    total = None if not n else -(-int(n) // step)
-    if total is not None and max_frames is not None:
-        total = min(total, int(max_frames))
-    bar = Progress(TextColumn(f"faces in {path.name}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                   transient=True)
-    bar.start()
-    bar.add_task("detect", total=total)
-    return bar
-
-
-def detect_files(
-    paths: Iterable[str | os.PathLike],
-    model: EigenfaceModel | None = None,
-    *,
-    frame_step: int = 1,
-    max_frames: int | None = None,
-    **detect_kwargs,
-) -> list[dict]:
-    """Detect faces in image files and every frame of video files (see :func:`iter_detect_files`).
-
-    Returns
-    -------
-    results : list of dict
-        ``{"source": str(path), "frame": i, "detections": [{"box": [x, y, w, h], "score": s}, ...]}``
-        per image (frame 0) or video frame, detections best first: the JSON of
-        ``markerless detect faces --json``.
-    """
-    out = []
-    for r in iter_detect_files(paths, model, frame_step=frame_step, max_frames=max_frames, **detect_kwargs):
-        r.pop("video")
-        out.append(r)
-    return out

@@ -16,13 +16,13 @@ from tracking.face.detect import (
     box_iou,
     candidates,
     detect,
-    detect_files,
     halve,
     match_detections,
     non_max_suppression,
     pyramid_scales,
     score_map,
 )
+from tracking.face.detect_files import detect_files
 from tracking.face.eigenfaces import EigenfaceModel, load_default
 from tracking.face.train import (
     face_mask,
