@@ -330,19 +330,31 @@ class ScenePlan:
 
     Attributes
     ----------
+    noise : float, sensor noise in grey levels (standard deviation)
     rig : Rig, the take's true cameras
     n_frames : int
     fps : float
-    noise : float, sensor noise in grey levels (standard deviation)
     face_track : FaceTrack or None, the face truth of face takes
     """
 
-    rig: Any
-    n_frames: int
-    fps: float
     noise: float
-    face_track: Any
-    _plan: Any = field(repr=False, default=None)
+    _plan: Any = field(repr=False)
+
+    @property
+    def rig(self):
+        return self._plan.rig
+
+    @property
+    def n_frames(self) -> int:
+        return self._plan.n_frames
+
+    @property
+    def fps(self) -> float:
+        return self._plan.fps
+
+    @property
+    def face_track(self):
+        return self._plan.face_track
 
 
 def scene_plan(options: SynthOptions) -> ScenePlan:
@@ -354,8 +366,7 @@ def scene_plan(options: SynthOptions) -> ScenePlan:
         Bad options (as :func:`synthesize`).
     """
     p, o = _resolve(options)
-    plan = _plan(p, o)
-    return ScenePlan(plan.rig, plan.n_frames, plan.fps, float(o.noise), plan.face_track, plan)
+    return ScenePlan(float(o.noise), _plan(p, o))
 
 
 def render_plan_frame(plan: ScenePlan, frame: int, seed: int) -> list:

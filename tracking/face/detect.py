@@ -469,10 +469,7 @@ def _prefiltered(model: EigenfaceModel, level: np.ndarray):
     half = halve(level)
     if half.shape[0] < pf.patch_shape[0] or half.shape[1] < pf.patch_shape[1]:
         return None
-    y, r, _, _, _, ok = window_stats(pf, half, backend="torch")
-    pm = pf._combine(pf._features(y, r, None, None, None))
-    pm[~ok] = -np.inf
-    rr, cc = _local_maxima(pm, pf.threshold)
+    rr, cc = _local_maxima(score_map(pf, half, backend="torch"), pf.threshold)
     if len(rr) == 0:
         return rr, cc, np.zeros(0)
     # +-2 pixels, not 1: the prefilter's maximum is often a pixel or two from the full model's
