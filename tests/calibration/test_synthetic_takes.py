@@ -5,12 +5,21 @@ giving about 0.2 px corner noise): focal length within 0.1 %, principal point wi
 every camera's pose relative to camera 0 within 0.02 degrees and 0.5 mm per metre of baseline.
 
 calib-stereo meets it. calib-ring4 (4 cameras 90 degrees apart on a 3 m ring, 640x480) does
-not: there the relative rotations follow the principal points (0.5 px is 0.05 degrees at
-f = 540 px) and the board, seen at about 45 degrees by both cameras of a pair, pins the
-principal points to about 1 px. Simulated corners (calibration.simulate.observe, 0.14 px per
-axis, the same rig and board plan) put the limits out of reach of any take a test can render:
-80 frames 0.10 degrees, 200 frames 0.09, 1280x960 x 200 frames 0.05, 1920x1440 x 200 frames
-0.016 degrees / 0.43 px. So the ring test asserts the levels it does reach (a regression
+not: there the relative rotations follow the principal points (0.5 px is 0.05 degrees at a 540
+px focal length), and in the opencv8 model each principal point is about 0.95 correlated with a
+tangential term (cx with p2, cy with p1; in the linearised solve): a principal point shift, the
+tangential term and a turn of the camera in the rig nearly cancel in the corners of a flat
+board, so board views pin the principal points only weakly (a pinhole solve of the same views
+gets 2.5x tighter rotations). Simulated corners (calibration.simulate.observe, 0.14 px per
+axis, the same rig; linearised error levels agree with solves over noise seeds) put the limits
+out of reach of any take a test can render, with every board plan tried: the 40-frame
+ring-pairs plan 0.28 degrees (1 sigma), the same plus 12 close-up views per camera (board
+filling 50-95 % of the image, tilted up to 45 degrees) 0.17, 80 or 120 frames all shared by
+ring neighbours (1-3 m from a camera, tilted up to 45 degrees) 0.09 or 0.07 degrees / 0.4 or
+0.3 px; the error falls as 1 / sqrt(frames), so 0.02 degrees needs about 10^4 frames, and with
+the true intrinsics held fixed 80 shared frames still give 0.01-0.03 degrees. Earlier runs of
+the ring-pairs plan: 200 frames 0.09 degrees, 1280x960 x 200 frames 0.05, 1920x1440 x 200
+frames 0.016 degrees / 0.43 px. So the ring test asserts the levels it does reach (a regression
 guard) and the issue's limits are an expected failure (strict: it fails loudly once they hold).
 """
 
