@@ -1,7 +1,8 @@
 """Eigenfaces against OpenCV: detection (time, recall, false positives) and identification.
 
 Detection: the shipped eigenface model (tracking.face.detect.detect, with its default in-plane
-rotations and upright only; and with its prefilter, detect(cascade=True)) and OpenCV's
+rotations and upright only, every window scored; on a stride-2 grid refined, detect(stride=2); and
+with its prefilter, detect(cascade=True)) and OpenCV's
 haarcascade_frontalface_default (scaleFactor 1.1, minNeighbors 5), both with a 40 px minimum
 face, on the same 640 x 480 synthetic frames (a rendered Candide head of 60-200 px over a "room"
 or a cluttered background, plus frames without a head). A detection finds the head when its
@@ -68,6 +69,9 @@ def detection_rows() -> list[dict]:
     def ours_upright(img):
         return [d.box for d in detect(img, model, min_size=40, angles=(0.0,))]
 
+    def ours_coarse(img):
+        return [d.box for d in detect(img, model, min_size=40, stride=2)]
+
     def ours_cascade(img):
         return [d.box for d in detect(img, model, min_size=40, cascade=True)]
 
@@ -80,7 +84,8 @@ def detection_rows() -> list[dict]:
 
     rows = []
     for bg, (heads, empty) in frames.items():
-        detectors = [("eigenfaces (ours, rolls -10/0/10 deg)", ours), ("eigenfaces (ours, upright only)", ours_upright)]
+        detectors = [("eigenfaces (ours, rolls -10/0/10 deg)", ours), ("eigenfaces (ours, upright only)", ours_upright),
+                     ("eigenfaces, stride-2 grid refined (rolls)", ours_coarse)]
         if model.prefilter is not None:
             detectors += [("eigenfaces, cascade (rolls -10/0/10 deg)", ours_cascade),
                           ("eigenfaces, cascade (upright only)", ours_cascade_upright)]

@@ -188,7 +188,10 @@ def detect() -> None:
 @click.option("--every", "frame_step", type=click.IntRange(min=1), default=1, show_default=True,
               help="Videos: use every N-th frame.")
 @click.option("--max-frames", type=click.IntRange(min=1), help="Videos: stop after this many frames each.")
-def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, frame_step, max_frames) -> None:
+@click.option("--coarse", is_flag=True,
+              help="Score a stride-2 grid and refine its maxima instead of every window: about 2x faster on "
+                   "640 x 480 frames, a few faces fewer.")
+def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, frame_step, max_frames, coarse) -> None:
     """Find faces in images or videos with the eigenface detector.
 
     Every window of a scale pyramid is scored by its distance from and in the face space (one
@@ -201,7 +204,7 @@ def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, fr
     from tracking.face.eigenfaces import EigenfaceModel, load_default
 
     model = EigenfaceModel.load(model_path) if model_path else load_default()
-    kwargs = {"min_size": min_size, "max_size": max_size, "threshold": threshold}
+    kwargs = {"min_size": min_size, "max_size": max_size, "threshold": threshold, "stride": 2 if coarse else 1}
     results = []
     for res in iter_detect_files(sources, model, frame_step=frame_step, max_frames=max_frames,
                                  progress=not as_json and sys.stderr.isatty(), **kwargs):

@@ -91,6 +91,10 @@ def test_detect_faces_prints_boxes_and_json(tmp_path):
     assert [d["score"] for d in dets] == sorted((d["score"] for d in dets), reverse=True)
     text = _run("detect", "faces", str(img))
     assert text.returncode == 0 and f"{img}: {len(dets)} face" in text.stdout
+    # --coarse (stride-2 grid, refined) finds the astronaut's face too (box 175.6, 62.2, 114.7 px)
+    coarse = json.loads(_run("detect", "faces", str(img), "--json", "--coarse").stdout)[0]["detections"]
+    for found in (dets, coarse):
+        assert any(np.allclose(d["box"], [175.6, 62.2, 114.7, 114.7], atol=15) for d in found), found
 
 
 def test_detect_faces_bad_input_exits_2(tmp_path):

@@ -62,17 +62,17 @@ def test_detector_on_short_face_takes(short_takes):
         a, b, c, d = _evaluate(folder)
         n, found, fps, worst = n + a, found + b, fps + c, max(worst, d)
     assert n == 90  # 30 mono frames + 2 x 30 stereo frames
-    # measured with the shipped model: recall 89/90 (29/30 mono, 60/60 stereo), no false
-    # positives (the issue's bar is the slow test below, which does not hold yet)
+    # measured with the shipped model (every window scored, detect's default): recall 90/90, no
+    # false positives (the issue's bar is the slow test below, which does not hold yet)
     assert found / n >= 0.95, (found, n)
     assert fps / n <= 0.03, (fps, n)
     assert worst <= 0.10
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="issue 5 not met: recall 274/360 = 0.76 on these takes (0.99 and 1.00 on the "
-                   "two face-mono heads, 0.53 on the dark-skinned, blond face-stereo head of seed 203, lit from "
-                   "the side in its second half); 0.011 false positives per frame (the bar's 0.05 holds)")
+@pytest.mark.xfail(strict=True, reason="issue 5 not met: recall 296/360 = 0.82 on these takes (1.00 on the two "
+                   "face-mono heads, 0.64 on the dark-skinned, blond face-stereo head of seed 203, lit from the side "
+                   "in its second half); 0.017 false positives per frame (the bar's 0.05 holds)")
 def test_detector_meets_the_issue_bar_on_full_face_takes(tmp_path):
     """The issue's bar: recall >= 0.98, <= 0.05 false positives per frame, centre within 10 %,
     on two 3 s face-mono takes and one 3 s face-stereo take (360 camera frames)."""

@@ -161,6 +161,8 @@ def test_take_face_frames_are_the_takes_renders(tmp_path):
     seed = TAKE_TRAIN_SEED_BASE + 1
     frames = take_face_frames([seed - 1, seed], 1, seconds=0.2)
     assert len(frames) == 1 + 2  # a mono take, then a stereo one
+    serial = take_face_frames([seed - 1, seed], 1, seconds=0.2, workers=1)  # the pool changes nothing
+    assert all(np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]) for a, b in zip(frames, serial, strict=True))
     plan = scene_plan(SynthOptions("face-stereo", seed=seed, seconds=0.2))
     assert plan.n_frames == 6 and len(plan.rig.cameras) == 2
     synthesize(tmp_path / "take", SynthOptions("face-stereo", seed=seed, seconds=0.2))

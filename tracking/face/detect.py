@@ -634,7 +634,7 @@ def detect(
     scale_step: float = 1.15,
     nms_iou: float = 0.3,
     max_detections: int | None = None,
-    stride: int = 2,
+    stride: int | None = None,
     angles: Sequence[float] = DEFAULT_ANGLES,
     cascade: bool = False,
 ) -> list[Detection]:
@@ -655,8 +655,12 @@ def detect(
         Overlap above which the weaker of two boxes is dropped (see :func:`non_max_suppression`).
     max_detections : int, optional
         Keep at most this many (the best).
-    stride : {1, 2}
-        Coarse grid of the first pass (see :func:`candidates`); 1 scores every window.
+    stride : {1, 2}, optional
+        Grid of the first pass (see :func:`candidates`). Default 1 (every window, FFT
+        correlations: what the threshold was calibrated on) or 2 with ``cascade``. The coarse
+        grid of 2 with refinement loses faces whose best window is off its grid (measured on
+        the issue's synthetic face takes with session 4's model: recall 0.76 against 0.82, 0.011
+        against 0.017 false positives per frame) and is slower on their 320 x 240 frames.
     angles : sequence of float, degrees
         In-plane rotations searched (see :func:`candidates`); the shipped model's threshold is
         calibrated with the default :data:`DEFAULT_ANGLES`, and ``(0,)`` is three times faster.
@@ -680,6 +684,8 @@ def detect(
     thr = model.threshold if threshold is None else float(threshold)
     if math.isnan(thr):
         raise InputError("detect: the model has no calibrated threshold; pass threshold= or calibrate the model")
+    if stride is None:
+        stride = 2 if cascade else 1
     boxes, scores = candidates(grey, model, thr, min_size=min_size, max_size=max_size, scale_step=scale_step, stride=stride,
                                angles=angles, cascade=cascade)
     keep = non_max_suppression(boxes, scores, iou=nms_iou)
