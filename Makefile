@@ -16,7 +16,7 @@ test: setup validator
 test-fast: setup
 	$(PY) -m pytest -n 2 -m "not slow" $(PYTEST_ARGS)
 
-# The bundled synthetic take, regenerated bit for bit from its scene spec.
+# The bundled synthetic take, regenerated from its scene spec (bit for bit on the same kind of CPU).
 data-synthetic: setup
 	$(PY) -m markerless synth --spec data-synthetic/scenes/demo.json -o data-synthetic/demo --overwrite
 

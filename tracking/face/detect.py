@@ -660,7 +660,8 @@ def detect(
         correlations: what the threshold was calibrated on) or 2 with ``cascade``. The coarse
         grid of 2 with refinement loses faces whose best window is off its grid (measured on
         the issue's synthetic face takes with session 4's model: recall 0.76 against 0.82, 0.011
-        against 0.017 false positives per frame) and is slower on their 320 x 240 frames.
+        against 0.017 false positives per frame) and is slower on their 320 x 240 frames; on
+        640 x 480 frames it is about 2.3x faster (BENCHMARKS.md).
     angles : sequence of float, degrees
         In-plane rotations searched (see :func:`candidates`); the shipped model's threshold is
         calibrated with the default :data:`DEFAULT_ANGLES`, and ``(0,)`` is three times faster.
