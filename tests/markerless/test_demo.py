@@ -47,19 +47,13 @@ def _close(a, b, path: str = "") -> list[str]:
     return [] if a == b else [path]
 
 
-def _frames(path: Path):
-    import cv2
+def _frames(path: Path) -> list:
     import numpy as np
 
-    cap = cv2.VideoCapture(str(path))
-    out = []
-    while True:
-        ok, f = cap.read()
-        if not ok:
-            break
-        out.append(f.astype(np.int16))
-    cap.release()
-    return out
+    from capture.video import VideoReader
+
+    with VideoReader(path) as r:
+        return [np.asarray(f, dtype=np.int16) for f in r]
 
 
 @pytest.mark.slow
