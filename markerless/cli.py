@@ -236,23 +236,30 @@ def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, fr
               help="Intensity eigenfaces kept.")
 @click.option("--laplacian-components", type=click.IntRange(min=0), default=16, show_default=True,
               help="Laplacian (edge) eigenfaces kept; 0 for none.")
+@click.option("--no-verifier", is_flag=True,
+              help="Leave out the score's second stage (a small network re-scoring the windows the linear score "
+                   "passes; see tracking/face/verifier.py).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of the rendered data.")
 @click.option("--json", "as_json", is_flag=True, help="Print the training summary as JSON.")
-def train_eigenfaces(output, n_candide, n_identities, n_takes, n_components, laplacian_components, seed, as_json) -> None:
+def train_eigenfaces(output, n_candide, n_identities, n_takes, n_components, laplacian_components, no_verifier, seed,
+                     as_json) -> None:
     """Rebuild the eigenface model from its training data.
 
     Face spaces (SVD of contrast-normalised crops) from scikit-image's lfw_subset faces 0-69 and
-    rendered Candide-3 faces (alone and in synthetic face takes); score weights learned against windows of face-free images; the
+    rendered Candide-3 faces (alone and in synthetic face takes); score weights learned against
+    windows of face-free images, then a small network re-scoring the windows they pass; the
     detection threshold set on other face-free images for 0.05 false positives per 320 x 240
     frame. lfw_subset faces 70-99 and its 100 non-faces are never used: they are the evaluation
-    split, scored at the end (ROC AUC). Takes about 20 minutes on two cores.
+    split, scored at the end (ROC AUC). Takes about 45 minutes on two cores and up to 20 GB of
+    memory.
     """
     from markerless.faces_training import train_default_model
 
     if not as_json:
-        click.echo("rendering training faces and scenes, fitting the face spaces and weights (about 20 minutes) ...", err=True)
+        click.echo("rendering training faces and scenes, fitting the face spaces and weights (about 45 minutes) ...", err=True)
     summary = train_default_model(output, n_candide=n_candide, n_identities=n_identities, n_takes=n_takes, seed=seed,
-                                  n_components=n_components, n_laplacian_components=laplacian_components)
+                                  n_components=n_components, n_laplacian_components=laplacian_components,
+                                  verifier=not no_verifier)
     if as_json:
         click.echo(json.dumps(summary, indent=1))
         return

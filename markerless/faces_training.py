@@ -70,6 +70,7 @@ __all__ = [
     "TRAIN_SKIN_TONE_BINS",
     "TRAIN_BACKGROUND_GAIN",
     "train_default_model",
+    "default_training_data",
     "truth_face_boxes",
     "track_landmarks",
     "take_face_frames",
@@ -710,7 +711,44 @@ def train_default_model(
     seed: int = 0,
     **train_kwargs,
 ) -> dict:
-    """Rebuild the default eigenface model (what ``markerless train-eigenfaces`` runs).
+    """Rebuild the default eigenface model (what ``markerless train-eigenfaces`` runs):
+    :func:`default_training_data` with these settings, then :func:`tracking.face.train.train_default`.
+
+    Parameters
+    ----------
+    output_path : path, optional
+        Default: the shipped ``tracking/face/data/eigenfaces_default.npz``.
+    n_candide, n_identities, n_backgrounds, n_scenes, max_yaw_deg, max_pitch_deg, background_gain, n_rooms, n_takes, n_calibration_takes, seed
+        See :func:`default_training_data`.
+    **train_kwargs
+        Passed to :func:`tracking.face.train.train_default`.
+
+    Returns
+    -------
+    summary : dict (see :func:`tracking.face.train.train_default`)
+    """
+    data = default_training_data(n_candide=n_candide, n_identities=n_identities, n_backgrounds=n_backgrounds,
+                                 n_scenes=n_scenes, max_yaw_deg=max_yaw_deg, max_pitch_deg=max_pitch_deg,
+                                 background_gain=background_gain, n_rooms=n_rooms, n_takes=n_takes,
+                                 n_calibration_takes=n_calibration_takes, seed=seed)
+    return train_default(output_path, **data, **train_kwargs)
+
+
+def default_training_data(
+    *,
+    n_candide: int = 1200,
+    n_identities: int = 1200,
+    n_backgrounds: int = 24,
+    n_scenes: int = 100,
+    max_yaw_deg: float = TRAIN_MAX_YAW_DEG,
+    max_pitch_deg: float = TRAIN_MAX_PITCH_DEG,
+    background_gain: tuple[float, float] | None = TRAIN_BACKGROUND_GAIN,
+    n_rooms: int = 40,
+    n_takes: int = 200,
+    n_calibration_takes: int = 60,
+    seed: int = 0,
+) -> dict:
+    """The rendered training data of the default eigenface model.
 
     Renders ``n_candide`` Candide training crops of ``n_identities`` people (drawn evenly over skin
     tones, :func:`balanced_identities`; backgrounds relit by ``background_gain``) and two near misses
@@ -718,13 +756,10 @@ def train_default_model(
     face-free 640 x 480 backgrounds (:func:`scene_background`, half clutter, half room) plus
     ``n_scenes`` 320 x 240 frames with a head and its true box (:func:`render_scene`, seeds from
     100_000 and 200_000): one set to learn the feature weights (the windows next to the heads are
-    the hardest negatives), one to calibrate the threshold. Then calls
-    :func:`tracking.face.train.train_default` with them.
+    the hardest negatives), one to calibrate the threshold.
 
     Parameters
     ----------
-    output_path : path, optional
-        Default: the shipped ``tracking/face/data/eigenfaces_default.npz``.
     n_candide, n_backgrounds, seed : int
     background_gain : (lo, hi) or None
         Brightness gain range of the backgrounds behind the training heads and of the mining and
@@ -739,12 +774,12 @@ def train_default_model(
         (consecutive from :data:`TAKE_TRAIN_SEED_BASE` ``+ 2000 seed``, the threshold's 1000 higher;
         at most 1000 of each) are far from any a test gives. (Their heads follow the seeds' own
         mix of skin tones, about one dark-skinned head in five, not :func:`balanced_identities`.)
-    **train_kwargs
-        Passed to :func:`tracking.face.train.train_default`.
 
     Returns
     -------
-    summary : dict (see :func:`tracking.face.train.train_default`)
+    data : dict with the keyword arguments of :func:`tracking.face.train.train_default`
+        ``extra_faces``, ``negative_crops``, ``mining_images``, ``calibration_images``,
+        ``extra_faces_source``
     """
     pose = {"max_yaw_deg": max_yaw_deg, "max_pitch_deg": max_pitch_deg}
     people = balanced_identities(n_identities, TRAIN_IDENTITY_BASE + 100_000 * int(seed))
@@ -765,8 +800,8 @@ def train_default_model(
     calib += [(img, box_from_landmarks(lm)[None]) for img, lm in calib_takes]
     source = (f"{n_candide} rendered Candide-3 faces and {len(takes)} heads of {n_takes} synthetic face takes "
               f"(markerless.faces_training, seed {seed})")
-    return train_default(output_path, extra_faces=crops, negative_crops=near_misses, mining_images=mining, calibration_images=calib,
-                         extra_faces_source=source, **train_kwargs)
+    return {"extra_faces": crops, "negative_crops": near_misses, "mining_images": mining, "calibration_images": calib,
+            "extra_faces_source": source}
 
 
 def track_landmarks(cameras, face_track) -> dict[str, np.ndarray]:

@@ -145,6 +145,8 @@ def test_train_default_model_small(tmp_path):
     m = EigenfaceModel.load(tmp_path / "m.npz")
     assert summary["n_extra_faces"] == 40 + 2 * 3  # a mono and a stereo take, two frames each
     assert m.prefilter is not None and m.prefilter.n_components == 4
+    assert m.verifier is not None and m.prefilter.verifier is None
+    assert summary["verifier"]["n_positive"] > 0 and summary["verifier"]["n_negative_windows"] > 0
     assert np.isfinite(m.threshold)
     assert m.info["training_data"]["lfw_subset_faces"] == "0-69"
 

@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from capture.errors import InputError, ShapeError
-from tracking.face.eigenfaces import as_crops, as_grey, ellipse_mask
+from tracking.face.pixels import as_crops, as_grey, ellipse_mask
 
 __all__ = [
     "PATCH_SHAPE",

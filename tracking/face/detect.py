@@ -29,7 +29,7 @@ import numpy as np
 import scipy.fft as sfft
 
 from capture.errors import InputError, ShapeError
-from tracking.face.eigenfaces import EigenfaceModel, as_grey, laplacian, load_default
+from tracking.face.eigenfaces import EigenfaceModel, as_grey, laplacian, load_default, tone
 
 __all__ = [
     "Detection",
@@ -181,7 +181,8 @@ def window_stats(model: EigenfaceModel, image, *, stride: int = 1, backend: str 
     Parameters
     ----------
     model : EigenfaceModel
-    image : (H, W) float grey values, H >= h, W >= w, finite
+    image : (H, W) float grey values, H >= h, W >= w, finite (a model with a
+        :attr:`~tracking.face.eigenfaces.EigenfaceModel.log_offset` takes their :func:`tone` here)
     stride : int
         Statistics of the windows whose top-left corner is on a grid of this step.
     backend : {"auto", "fft", "torch"}
@@ -197,7 +198,7 @@ def window_stats(model: EigenfaceModel, image, *, stride: int = 1, backend: str 
         ``||lap(x_n)||^2`` (H', W'); None without a Laplacian space
     ok : (H', W') bool, False where the window is too flat (its statistics are then meaningless)
     """
-    I = np.asarray(image, dtype=np.float64)
+    I = tone(image, model.log_offset)  # per pixel, so the same as transforming each window
     I = I - I.mean()
     stride = int(stride)
     if stride < 1:
@@ -264,7 +265,7 @@ def score_map(model: EigenfaceModel, image, *, stride: int = 1, backend: str = "
         difs = np.tensordot(1.0 / model.intensity.eigenvalues, y**2, axes=1)
         s = -(difs + r / model.intensity.rho) / model.n_mask
     else:
-        s = model._combine(model._features(y, r, yl, rl, e))
+        s = model._score_features(model._features(y, r, yl, rl, e))
     s[~ok] = -np.inf
     return s
 

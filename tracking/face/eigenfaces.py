@@ -29,8 +29,11 @@ the range seen on training faces. The ML score is the special case with weights
 ``-1 / D`` on the squared intensity terms and ``-exp(.) / D`` on the residual; the learned weights
 keep its form and only re-balance it (they learn, for instance, that a window that is *too smooth*
 -- a small residual and little Laplacian energy -- is not a face, which the ML score gets backwards).
-Higher is more face-like. Crops whose detrended RMS is below ``min_std`` score ``-inf``; crops with
-NaN score NaN.
+A model may add a **verifier** (:mod:`tracking.face.verifier`): a small network on the same
+features that re-scores the windows whose linear score reaches its gate (a face space holds more
+than one kind of face, and one quadratic region cannot take them all without the face-free windows
+between them). Higher is more face-like. Crops whose detrended RMS is below ``min_std`` score
+``-inf``; crops with NaN score NaN.
 
 Because normalisation is a projection and a scale, and the Laplacian is linear, every feature of
 *every* window of an image follows from correlations of the image (and of its Laplacian) with fixed
@@ -42,7 +45,12 @@ products of the leading whitened coordinates (:attr:`EigenfaceModel.cross_compon
 follow from the same maps.
 
 Grey values: images and crops are converted by :func:`as_grey` (uint8 / 255, uint16 / 65535,
-float as given; colour is BGR or BGRA as OpenCV reads it).
+float as given; colour is BGR or BGRA as OpenCV reads it). A model with a ``log_offset`` ``c``
+works on ``log(max(g, 0) + c)`` instead of the grey values ``g`` (:func:`tone`), before anything
+else: lighting multiplies the skin's reflectance, so in the log domain a light from the side adds
+a smooth shading term (mostly removed with the brightness plane) instead of scaling the contrast of
+the shadowed half of the face down to nothing. The transform is per pixel, so detection applies it
+to each pyramid level and every window still follows from correlations.
 """
 
 from __future__ import annotations
@@ -55,11 +63,22 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
 from capture.arrays import readonly
 from capture.errors import FileFormatError, InputError, ShapeError
+from tracking.face.pixels import (
+    _as_log_offset,
+    _as_mask,
+    _laplacian_mask,
+    _nuisance,
+    as_crops,
+    as_grey,
+    laplacian,
+    normalise,
+    tone,
+)
+from tracking.face.pixels import DETRENDS as _DETRENDS
 
 __all__ = [
     "MODEL_FORMAT",
@@ -72,6 +91,7 @@ __all__ = [
     "laplacian",
     "as_crops",
     "normalise",
+    "tone",
     "load_default",
 ]
 
@@ -79,200 +99,6 @@ MODEL_FORMAT = "markerless.eigenfaces"
 MODEL_VERSION = 1
 #: The shipped default model (see :mod:`tracking.face.train`).
 DEFAULT_MODEL_PATH = Path(__file__).resolve().parent / "data" / "eigenfaces_default.npz"
-
-_DETRENDS = ("mean", "plane")
-
-
-# ----------------------------------------------------------------------------------------------
-# input conversion
-
-
-def as_grey(image, *, name: str = "image") -> np.ndarray:
-    """Convert an image to one grey channel of float32 values (about 0..1).
-
-    Parameters
-    ----------
-    image : (H, W), (H, W, 1), (H, W, 3) BGR or (H, W, 4) BGRA array
-        uint8 (divided by 255), uint16 (by 65535), bool, or float (kept as is).
-    name : str
-        What to call the image in error messages.
-
-    Returns
-    -------
-    grey : (H, W) float32
-
-    Raises
-    ------
-    ShapeError
-        Wrong number of dimensions or channels, or an empty image.
-    InputError
-        An unsupported dtype.
-    """
-    a = np.asarray(image)
-    if a.ndim == 3 and a.shape[2] == 1:
-        a = a[:, :, 0]
-    if a.ndim not in (2, 3) or (a.ndim == 3 and a.shape[2] not in (3, 4)):
-        raise ShapeError(f"{name}: expected (H, W), (H, W, 3) BGR or (H, W, 4) BGRA, got shape {a.shape}")
-    if a.shape[0] == 0 or a.shape[1] == 0:
-        raise ShapeError(f"{name}: the image is empty (shape {a.shape})")
-    if a.dtype == np.uint8:
-        f = a.astype(np.float32) / 255.0
-    elif a.dtype == np.uint16:
-        f = a.astype(np.float32) / 65535.0
-    elif a.dtype == np.bool_:
-        f = a.astype(np.float32)
-    elif np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer):
-        f = a.astype(np.float32)
-    else:
-        raise InputError(f"{name}: unsupported dtype {a.dtype}; give uint8, uint16 or float grey values")
-    if f.ndim == 3:
-        f = np.ascontiguousarray(f[:, :, :3])
-        f = cv2.cvtColor(f, cv2.COLOR_BGR2GRAY)
-    return np.ascontiguousarray(f)
-
-
-def as_crops(crops, patch_shape: tuple[int, int] | None = None, *, name: str = "crops") -> np.ndarray:
-    """Bring face crops to an (N, h, w) float64 stack of grey values.
-
-    Parameters
-    ----------
-    crops : (N, h, w) grey or (N, h, w, 3|4) colour array, a single (h, w) grey crop, or a
-        sequence of crops (grey or colour) of any sizes.
-    patch_shape : (h, w), optional
-        Resize every crop to this size (cv2.INTER_AREA when shrinking, linear when enlarging).
-        Without it all crops must have the same size.
-    name : str
-        What to call the crops in error messages.
-
-    Returns
-    -------
-    stack : (N, h, w) float64
-    """
-    if isinstance(crops, np.ndarray):
-        if crops.ndim == 2:
-            items = [crops]
-        elif crops.ndim in (3, 4):
-            items = list(crops)
-        else:
-            raise ShapeError(f"{name}: expected (N, h, w) or (N, h, w, 3) crops, got shape {crops.shape}")
-    else:
-        items = list(crops)
-    if not items:
-        raise ShapeError(f"{name}: no crops given")
-    out = []
-    for i, c in enumerate(items):
-        g = as_grey(c, name=f"{name}[{i}]")
-        if patch_shape is not None and g.shape != tuple(patch_shape):
-            h, w = patch_shape
-            interp = cv2.INTER_AREA if g.shape[0] >= h and g.shape[1] >= w else cv2.INTER_LINEAR
-            g = cv2.resize(g, (w, h), interpolation=interp)
-        out.append(g)
-    shapes = {g.shape for g in out}
-    if len(shapes) != 1:
-        raise ShapeError(f"{name}: crops have different sizes {sorted(shapes)}; give patch_shape to resize them")
-    return np.stack(out).astype(np.float64)
-
-
-# ----------------------------------------------------------------------------------------------
-# normalisation
-
-
-def ellipse_mask(patch_shape: tuple[int, int], centre: tuple[float, float], axes: tuple[float, float]) -> np.ndarray:
-    """A filled ellipse of pixels, the part of a window a model looks at.
-
-    Parameters
-    ----------
-    patch_shape : (h, w)
-    centre : (u, v) pixels (pixel-centre coordinates)
-    axes : (a_u, a_v) half-axes in pixels
-
-    Returns
-    -------
-    mask : (h, w) bool
-    """
-    h, w = patch_shape
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
-    return ((xx - centre[0]) / axes[0]) ** 2 + ((yy - centre[1]) / axes[1]) ** 2 <= 1.0
-
-
-def _as_mask(mask, patch_shape: tuple[int, int]) -> np.ndarray:
-    if mask is None:
-        return np.ones(patch_shape, bool)
-    m = np.asarray(mask, dtype=bool)
-    if m.shape != tuple(patch_shape):
-        raise ShapeError(f"mask: expected shape {tuple(patch_shape)}, got {m.shape}")
-    if m.sum() < 9:
-        raise InputError("mask: fewer than 9 pixels selected")
-    return m
-
-
-def _nuisance(mask: np.ndarray, detrend: str) -> np.ndarray:
-    """Orthonormal basis (D, q) of what normalisation removes (the constant, and the two ramps),
-    zero outside the mask."""
-    h, w = mask.shape
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
-    cols = [np.ones(h * w)]
-    if detrend == "plane":
-        cols += [(xx - (w - 1) / 2).ravel(), (yy - (h - 1) / 2).ravel()]
-    B = np.stack(cols, axis=1) * mask.ravel()[:, None]
-    Q, R = np.linalg.qr(B)
-    return Q * np.sign(np.diag(R)) * mask.reshape(-1, 1)  # exactly 0 outside the mask
-
-
-def _laplacian_mask(mask: np.ndarray) -> np.ndarray:
-    """Interior pixels (h-2, w-2) whose 5-point stencil lies inside the mask."""
-    m = mask
-    return m[1:-1, 1:-1] & m[:-2, 1:-1] & m[2:, 1:-1] & m[1:-1, :-2] & m[1:-1, 2:]
-
-
-def normalise(patches, detrend: str = "plane", min_std: float = 0.0, mask=None) -> tuple[np.ndarray, np.ndarray]:
-    """Contrast-normalise patches: remove the mean (and brightness plane), scale to unit RMS.
-
-    Parameters
-    ----------
-    patches : (N, h, w) float64 grey values
-    detrend : {"plane", "mean"}
-    min_std : float, grey-value units
-        Patches whose detrended RMS is below this are marked invalid.
-    mask : (h, w) bool, optional
-        Pixels taken into account (default all); the others are set to 0.
-
-    Returns
-    -------
-    x : (N, D) float64, rows of squared norm ``mask.sum()`` (NaN rows for invalid / NaN patches)
-    rms : (N,) float64, RMS over the mask of the detrended patch before scaling (NaN for NaN patches)
-    """
-    p = np.asarray(patches, dtype=np.float64)
-    if p.ndim != 3:
-        raise ShapeError(f"patches: expected (N, h, w), got shape {p.shape}")
-    if detrend not in _DETRENDS:
-        raise InputError(f"detrend: expected one of {_DETRENDS}, got {detrend!r}")
-    N, h, w = p.shape
-    m = _as_mask(mask, (h, w))
-    Q = _nuisance(m, detrend)
-    X = p.reshape(N, h * w) * m.ravel()
-    X = X - (X @ Q) @ Q.T
-    rms = np.sqrt(np.einsum("nd,nd->n", X, X) / m.sum())
-    ok = rms > max(min_std, 1e-12)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        Xn = X / rms[:, None]
-    Xn[~ok] = np.nan
-    return Xn, rms
-
-
-def laplacian(patches) -> np.ndarray:
-    """5-point Laplacian of patches on their interior.
-
-    Parameters
-    ----------
-    patches : (N, h, w) float64
-
-    Returns
-    -------
-    lap : (N, h - 2, w - 2) float64, ``p[i-1,j] + p[i+1,j] + p[i,j-1] + p[i,j+1] - 4 p[i,j]``
-    """
-    p = np.asarray(patches, dtype=np.float64)
-    return p[:, :-2, 1:-1] + p[:, 2:, 1:-1] + p[:, 1:-1, :-2] + p[:, 1:-1, 2:] - 4.0 * p[:, 1:-1, 1:-1]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -429,6 +255,14 @@ class EigenfaceModel:
         The learned score also sees the products ``z_i z_j`` (i < j) of the first this many
         whitened coordinates of each face space: a full quadratic there instead of a diagonal one,
         so it can model how face-free windows are spread inside the face space (0: none).
+    verifier : tracking.face.verifier.Verifier or None
+        A second stage of the learned score (needs :attr:`weights`): windows whose linear score
+        reaches the verifier's gate are re-scored by a small network on the same features (see
+        :mod:`tracking.face.verifier`). :meth:`score` and detection both use it.
+    log_offset : float or None
+        None: the model works on grey values. A number ``c > 0``: on ``log(max(g, 0) + c)``
+        (:func:`tone`), applied to crops and to every pyramid level before normalisation (then
+        :attr:`min_std` is in those log units). A prefilter has the same.
     prefilter : EigenfaceModel or None
         A cheap first stage for detection (a cascade): a small model on windows of half the size
         (``(h // 2, w // 2)``, the window's top-left ``2 h' x 2 w'`` pixels averaged over 2 x 2
@@ -448,6 +282,8 @@ class EigenfaceModel:
     mask: np.ndarray | None = None
     cross_components: int = 0
     prefilter: "EigenfaceModel | None" = None
+    log_offset: float | None = None
+    verifier: Any = None
 
     def __post_init__(self):
         h, w = (int(v) for v in self.patch_shape)
@@ -468,6 +304,12 @@ class EigenfaceModel:
         object.__setattr__(self, "_Q", _nuisance(mask, self.detrend))
         object.__setattr__(self, "_lap_mask", _laplacian_mask(mask))
         object.__setattr__(self, "min_std", float(self.min_std))
+        object.__setattr__(self, "log_offset", _as_log_offset(self.log_offset))
+        if self.verifier is not None:
+            from tracking.face.verifier import Verifier
+
+            if not isinstance(self.verifier, Verifier) or self.weights is None:
+                raise InputError("verifier: expected a tracking.face.verifier.Verifier, on a model with learned weights")
         nc = int(self.cross_components)
         if nc < 0 or nc > self.intensity.n_components:
             raise InputError(f"cross_components: expected 0..{self.intensity.n_components}, got {self.cross_components}")
@@ -476,10 +318,14 @@ class EigenfaceModel:
         object.__setattr__(self, "info", dict(self.info))
         if self.weights is not None and self.weights.n_features != self.n_features:
             raise ShapeError(f"weights: expected {self.n_features} features for this model, got {self.weights.n_features}")
+        if self.verifier is not None and self.verifier.n_inputs != self.n_features:
+            raise ShapeError(f"verifier: expected {self.n_features} inputs for this model, got {self.verifier.n_inputs}")
         if self.prefilter is not None:
             pf = self.prefilter
             if not isinstance(pf, EigenfaceModel) or pf.prefilter is not None or pf.weights is None or math.isnan(pf.threshold):
                 raise InputError("prefilter: expected an EigenfaceModel with weights and a threshold, and no prefilter of its own")
+            if pf.log_offset != self.log_offset:
+                raise InputError(f"prefilter: its log_offset {pf.log_offset} differs from the model's {self.log_offset}")
             if pf.patch_shape != (h // 2, w // 2):
                 raise ShapeError(f"prefilter: its window must be {(h // 2, w // 2)} (half of {self.patch_shape}), got {pf.patch_shape}")
         object.__setattr__(self, "_fft_cache", {})
@@ -542,6 +388,7 @@ class EigenfaceModel:
         min_std: float = 0.01,
         mask=None,
         info: Mapping[str, Any] | None = None,
+        log_offset: float | None = None,
     ) -> "EigenfaceModel":
         """Fit the face spaces to aligned face crops by SVD (no feature weights, no threshold).
 
@@ -557,12 +404,14 @@ class EigenfaceModel:
         n_laplacian_components : int
             Laplacian eigenfaces kept (0: no Laplacian space).
         detrend : {"plane", "mean"}
-        min_std : float, grey-value units
+        min_std : float, grey-value units (log units with ``log_offset``)
             Training crops flatter than this are dropped; stored for scoring.
         mask : (h, w) bool, optional
             The pixels of a crop the model uses (default all).
         info : mapping, optional
             Extra notes stored in the model.
+        log_offset : float > 0, optional
+            Work on ``log(max(g, 0) + log_offset)`` (see :attr:`log_offset`); default grey values.
 
         Returns
         -------
@@ -575,7 +424,8 @@ class EigenfaceModel:
         if n_components is not None and explained_variance is not None:
             raise InputError("give n_components or explained_variance, not both")
         m = _as_mask(mask, (h, w))
-        X, rms = normalise(X0, detrend, min_std, m)
+        log_offset = _as_log_offset(log_offset)
+        X, rms = normalise(tone(X0, log_offset), detrend, min_std, m)
         keep = np.all(np.isfinite(X), axis=1)
         X = X[keep]
         if len(X) < 3:
@@ -599,11 +449,12 @@ class EigenfaceModel:
         if lap is not None:
             notes["laplacian"] = notes_l
         notes.update(dict(info or {}))
-        return cls((h, w), inten, lap, None, detrend, min_std, float("nan"), notes, None if mask is None else m)
+        return cls((h, w), inten, lap, None, detrend, min_std, float("nan"), notes, None if mask is None else m,
+                   log_offset=log_offset)
 
     def replace(self, **changes) -> "EigenfaceModel":
         """A copy with some fields changed (``weights``, ``threshold``, ``info``, ...)."""
-        fields = {k: getattr(self, k) for k in ("patch_shape", "intensity", "laplacian", "weights", "detrend", "min_std", "threshold", "info", "mask", "cross_components", "prefilter")}
+        fields = {k: getattr(self, k) for k in ("patch_shape", "intensity", "laplacian", "weights", "detrend", "min_std", "threshold", "info", "mask", "cross_components", "prefilter", "log_offset", "verifier")}
         fields.update(changes)
         return EigenfaceModel(**fields)
 
@@ -616,6 +467,10 @@ class EigenfaceModel:
     # ------------------------------------------------------------------ per-patch
 
     def _patches(self, patches) -> np.ndarray:
+        """(N, h, w) float64 patches in the model's units (grey values, or their :func:`tone`)."""
+        return tone(self._grey_patches(patches), self.log_offset)
+
+    def _grey_patches(self, patches) -> np.ndarray:
         p = np.asarray(patches)
         if p.ndim == 2 and p.shape == self.patch_shape:
             p = p[None]
@@ -641,7 +496,11 @@ class EigenfaceModel:
         x : (N, D) float64, rows of squared norm :attr:`n_mask` (0 outside the mask); NaN rows for
             flat (RMS < min_std) or NaN patches
         """
-        x, _ = normalise(self._patches(patches), self.detrend, self.min_std, self.mask)
+        return self._normalised(self._patches(patches))
+
+    def _normalised(self, p: np.ndarray) -> np.ndarray:
+        """:meth:`normalise` of patches already in the model's units (:meth:`_patches`)."""
+        x, _ = normalise(p, self.detrend, self.min_std, self.mask)
         return x
 
     def project(self, patches) -> np.ndarray:
@@ -685,7 +544,9 @@ class EigenfaceModel:
         difs : (N,) float64, ``sum_i y_i^2 / eigenvalues_i`` (squared Mahalanobis distance)
         dffs : (N,) float64, residual norm ``||x_n - mean - basis.T y||`` (normalised units)
         """
-        x = self.normalise(patches)
+        return self._distances(self.normalise(patches))
+
+    def _distances(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         y = self.intensity.coordinates(x)
         difs = np.sum(y**2 / self.intensity.eigenvalues, axis=1)
         return difs, np.sqrt(self.intensity.residual(x, y))
@@ -702,7 +563,7 @@ class EigenfaceModel:
         score : (N,) float64 (about -1 for a typical training face; -inf flat, NaN for NaN patches)
         """
         p = self._patches(patches)
-        difs, dffs = self.distances(p)
+        difs, dffs = self._distances(self._normalised(p))
         return self._finish(-(difs + dffs**2 / self.intensity.rho) / self.n_mask, p)
 
     def _stats(self, x: np.ndarray) -> tuple:
@@ -760,6 +621,11 @@ class EigenfaceModel:
             out += tmp
         return out
 
+    def _score_features(self, feats: list[np.ndarray]) -> np.ndarray:
+        """The learned score of feature arrays (any common shape): linear, then the verifier."""
+        s = self._combine(feats)
+        return s if self.verifier is None else self.verifier.rescore(s, feats, self.weights)
+
     def _finish(self, s: np.ndarray, p: np.ndarray) -> np.ndarray:
         nan = np.isnan(p).reshape(len(p), -1).any(axis=1)
         s = np.where(np.isnan(s) & ~nan, -np.inf, s)
@@ -769,8 +635,8 @@ class EigenfaceModel:
     def score(self, patches) -> np.ndarray:
         """How face-like each patch is; higher is more face-like.
 
-        The learned combination of DIFS and DFFS features when the model has :attr:`weights`,
-        else :meth:`log_likelihood`.
+        The learned combination of DIFS and DFFS features when the model has :attr:`weights`
+        (re-scored by the :attr:`verifier` where it passes the gate), else :meth:`log_likelihood`.
 
         Parameters
         ----------
@@ -783,8 +649,8 @@ class EigenfaceModel:
         if self.weights is None:
             return self.log_likelihood(patches)
         p = self._patches(patches)
-        x, _ = normalise(p, self.detrend, self.min_std, self.mask)
-        return self._finish(self._combine(self._features(*self._stats(x))), p)
+        x = self._normalised(p)
+        return self._finish(self._score_features(self._features(*self._stats(x))), p)
 
     # ------------------------------------------------------------------ files
 

@@ -130,6 +130,8 @@ class FaceGallery:
 
     def _normalised(self, crops, what: str) -> np.ndarray:
         X = as_crops(crops, self.patch_shape, name=what)
+        if self.model is not None:  # the model's own units (grey values or their log)
+            return self.model.normalise(X)
         x, _ = normalise(X, self.detrend, self.min_std, self.mask)
         return x
 

@@ -1,9 +1,12 @@
 """The eigenface model file: ``.npz``, format ``markerless.eigenfaces``, version 1.
 
 One flat ``.npz`` (no pickles): ``format``, ``version``, ``patch_shape``, ``detrend``, ``min_std``,
-``threshold``, ``info`` (JSON text), ``mask``, ``cross_components``; per face space
+``threshold``, ``info`` (JSON text), ``mask``, ``cross_components``, ``log_offset`` (NaN: none;
+files without it read as none); per face space
 (``intensity``, optionally ``laplacian``) ``<space>_mean``, ``_basis``, ``_eigenvalues``, ``_rho``;
-with learned weights ``weights_lo``, ``_hi``, ``_centre``, ``_scale``, ``_weights``, ``_bias``.
+with learned weights ``weights_lo``, ``_hi``, ``_centre``, ``_scale``, ``_weights``, ``_bias``;
+with a verifier (:mod:`tracking.face.verifier`) ``verifier_gate``, ``verifier_n_layers`` and per
+layer ``verifier_W<i>``, ``verifier_b<i>``.
 A detection prefilter (:attr:`~tracking.face.eigenfaces.EigenfaceModel.prefilter`) is stored the
 same way under the prefix ``prefilter/`` (files without one read as before).
 """
@@ -36,6 +39,7 @@ def _arrays(model: EigenfaceModel, prefix: str = "") -> dict[str, np.ndarray]:
         "info": np.array(json.dumps(model.info, sort_keys=True)),
         "mask": model.mask,
         "cross_components": np.array(model.cross_components, np.int64),
+        "log_offset": np.array(np.nan if model.log_offset is None else model.log_offset),
     }
     for name, sp in (("intensity", model.intensity), ("laplacian", model.laplacian)):
         if sp is not None:
@@ -46,6 +50,11 @@ def _arrays(model: EigenfaceModel, prefix: str = "") -> dict[str, np.ndarray]:
         for k in ("lo", "hi", "centre", "scale", "weights"):
             a[f"weights_{k}"] = getattr(model.weights, k)
         a["weights_bias"] = np.array(model.weights.bias)
+    if model.verifier is not None:
+        a["verifier_gate"] = np.array(model.verifier.gate)
+        a["verifier_n_layers"] = np.array(len(model.verifier.layers), np.int64)
+        for i, (W, b) in enumerate(model.verifier.layers):
+            a[f"verifier_W{i}"], a[f"verifier_b{i}"] = W, b
     out = {prefix + k: v for k, v in a.items()}
     if model.prefilter is not None:
         out.update(_arrays(model.prefilter, prefix + PREFILTER_PREFIX))
@@ -83,6 +92,16 @@ def _model(d: dict, path: Path, prefix: str) -> EigenfaceModel:
     weights = None
     if prefix + "weights_weights" in d:
         weights = FeatureWeights(*(g(f"weights_{k}") for k in ("lo", "hi", "centre", "scale", "weights")), float(g("weights_bias")))
+    verifier = None
+    if prefix + "verifier_gate" in d:
+        from tracking.face.verifier import Verifier
+
+        n = int(g("verifier_n_layers"))
+        for i in range(n):
+            for k in (f"verifier_W{i}", f"verifier_b{i}"):
+                if prefix + k not in d:
+                    raise FileFormatError(path, "missing field", field=prefix + k)
+        verifier = Verifier(float(g("verifier_gate")), tuple((g(f"verifier_W{i}"), g(f"verifier_b{i}")) for i in range(n)))
     has_prefilter = any(k.startswith(prefix + PREFILTER_PREFIX) for k in d)
     return EigenfaceModel(
         patch_shape=tuple(int(v) for v in g("patch_shape")),
@@ -96,7 +115,14 @@ def _model(d: dict, path: Path, prefix: str) -> EigenfaceModel:
         mask=g("mask").astype(bool) if prefix + "mask" in d else None,
         cross_components=int(g("cross_components")) if prefix + "cross_components" in d else 0,
         prefilter=_model(d, path, prefix + PREFILTER_PREFIX) if has_prefilter else None,
+        log_offset=_log_offset(g("log_offset")) if prefix + "log_offset" in d else None,
+        verifier=verifier,
     )
+
+
+def _log_offset(v) -> float | None:
+    v = float(v)
+    return None if np.isnan(v) else v
 
 
 def load_model(path: str | os.PathLike) -> EigenfaceModel:

@@ -80,6 +80,7 @@ __all__ = [
     "fit_model",
     "fit_prefilter",
     "train_default",
+    "training_faces",
     "DETECT_SETTINGS",
     "MATCH",
 ]
@@ -521,13 +522,14 @@ def fit_model(
     mask: bool = True,
     cross_components: int = 0,
     info: Mapping | None = None,
+    log_offset: float | None = None,
 ) -> EigenfaceModel:
     """Fit the face spaces to aligned face crops (optionally with their mirror images).
 
     Parameters
     ----------
     faces : (N, h, w) grey crops aligned like :data:`CROP_LANDMARKS`
-    n_components, explained_variance, n_laplacian_components, detrend, min_std
+    n_components, explained_variance, n_laplacian_components, detrend, min_std, log_offset
         See :meth:`EigenfaceModel.fit`.
     mask : bool
         Look only at the face ellipse (:func:`face_mask`), not at the whole crop.
@@ -548,7 +550,7 @@ def fit_model(
         n_components = None
     model = EigenfaceModel.fit(X, n_components=n_components, explained_variance=explained_variance,
                               n_laplacian_components=n_laplacian_components, detrend=detrend, min_std=min_std,
-                              mask=face_mask(X.shape[1:]) if mask else None, info=info)
+                              mask=face_mask(X.shape[1:]) if mask else None, info=info, log_offset=log_offset)
     return model.replace(cross_components=min(int(cross_components), model.n_components))
 
 
@@ -596,7 +598,7 @@ def fit_prefilter(
     X = as_crops(faces, model.patch_shape, name="faces")
     pf = fit_model(halve(X), n_components=n_components, n_laplacian_components=0, detrend=model.detrend,
                    min_std=model.min_std, mask=model.mask is not None and not model.mask.all(),
-                   cross_components=cross_components)
+                   cross_components=cross_components, log_offset=model.log_offset)
     pf, notes = fit_weights(pf, halve(X), mining_images, rounds=rounds, jitter_copies=jitter_copies, seed=seed)
     J = np.concatenate([X, jitter_crops(X, jitter_copies, seed + 1)])
     accepted = J[model.score(J) >= model.threshold]
@@ -607,6 +609,22 @@ def fit_prefilter(
     notes = {"n_components": pf.n_components, "pass_rate": float(pass_rate), "threshold": round(thr, 5),
              "n_faces_accepted": int(len(accepted)), "learned_weights": notes}
     return model.replace(prefilter=pf.with_threshold(thr)), notes
+
+
+def training_faces(extra_faces=None, *, lfw_weight: int = 4, lfw_mirror: bool = True) -> np.ndarray:
+    """The face crops :func:`train_default` fits on: ``lfw_subset`` faces 0-69 (and their mirror
+    images), each ``lfw_weight`` times, then ``extra_faces``.
+
+    Returns
+    -------
+    faces : (N, 25, 25) float64 grey crops
+    """
+    lfw = lfw_training_faces()
+    real = np.concatenate([lfw, mirror_crops(lfw)]) if lfw_mirror else lfw
+    parts = [np.repeat(real, max(int(lfw_weight), 1), axis=0)]
+    if extra_faces is not None:
+        parts.append(as_crops(extra_faces, PATCH_SHAPE, name="extra_faces"))
+    return np.concatenate(parts)
 
 
 def train_default(
@@ -631,6 +649,10 @@ def train_default(
     prefilter_components: int = 16,
     prefilter_cross_components: int = 8,
     prefilter_pass_rate: float = 0.99,
+    log_offset: float | None = None,
+    min_std: float = 0.01,
+    verifier: bool = True,
+    verifier_kwargs: Mapping | None = None,
     seed: int = 0,
 ) -> dict:
     """Build the default eigenface model and write it.
@@ -674,6 +696,14 @@ def train_default(
         Give the model a detection prefilter (:func:`fit_prefilter`, after the threshold), with
         ``prefilter_components`` eigenfaces, ``prefilter_cross_components`` and
         ``prefilter_pass_rate``.
+    log_offset : float or None
+        Work on ``log(grey + log_offset)`` (:attr:`~EigenfaceModel.log_offset`); None (the
+        default): on grey values.
+    min_std : float
+        See :attr:`~EigenfaceModel.min_std`, in the units ``log_offset`` gives (0.02 suits the log).
+    verifier : bool
+        Give the score a second stage (:func:`tracking.face.verifier.fit_verifier`, with
+        ``verifier_kwargs``) before the threshold is calibrated.
     seed : int
 
     Returns
@@ -684,14 +714,9 @@ def train_default(
     """
     t0 = time.perf_counter()
     lfw = lfw_training_faces()
-    real = np.concatenate([lfw, mirror_crops(lfw)]) if lfw_mirror else lfw
-    parts = [np.repeat(real, max(int(lfw_weight), 1), axis=0)]
-    n_extra = 0
-    if extra_faces is not None:
-        ex = as_crops(extra_faces, PATCH_SHAPE, name="extra_faces")
-        n_extra = len(ex)
-        parts.append(ex)
-    faces = np.concatenate(parts)
+    faces = training_faces(extra_faces, lfw_weight=lfw_weight, lfw_mirror=lfw_mirror)
+    ex = faces[len(faces) - (0 if extra_faces is None else len(extra_faces)):]
+    n_extra = len(ex)
     info = {
         "training_data": {
             "lfw_subset_faces": f"{LFW_TRAIN.start}-{LFW_TRAIN.stop - 1}",
@@ -705,12 +730,18 @@ def train_default(
         "detect_settings": dict(DETECT_SETTINGS),
     }
     model = fit_model(faces, n_components=n_components, n_laplacian_components=n_laplacian_components,
-                      cross_components=cross_components, info=info)
+                      cross_components=cross_components, info=info, log_offset=log_offset, min_std=min_std)
     negs = negative_images()
     weight_notes = None
     if learn_weights:
         model, weight_notes = fit_weights(model, faces, negs[0::2] + list(mining_images), negative_crops=negative_crops,
                                           rounds=rounds, seed=seed)
+    verifier_notes = None
+    if learn_weights and verifier:
+        from tracking.face.verifier import fit_verifier
+
+        model, verifier_notes = fit_verifier(model, faces, negs[0::2] + list(mining_images), negative_crops=negative_crops,
+                                             seed=seed, **dict(verifier_kwargs or {}))
     thr, notes = calibrate_threshold(model, negs[1::2] + list(calibration_images), frame_pixels=frame_pixels,
                                      false_positives_per_frame=false_positives_per_frame, margin=margin)
     train_scores = model.score(faces)
@@ -722,6 +753,7 @@ def train_default(
         "n_lfw_training_faces": int(len(lfw)),
         "n_extra_faces": int(n_extra),
         "learned_weights": weight_notes,
+        "verifier": verifier_notes,
         "threshold": round(float(thr), 5),
         "calibration": notes,
         "training_recall_at_threshold": round(float(np.mean(train_scores >= thr)), 4),

@@ -68,6 +68,28 @@ def test_score_map_agrees_with_per_window_scores(small_model):
     assert np.allclose(score_map(ml, img), ml.score(win.reshape(-1, 25, 25)).reshape(win.shape[:2]), atol=1e-5)
 
 
+def test_score_map_agrees_with_per_window_scores_of_a_log_model():
+    """The log is per pixel: taken of the whole image (score_map) or of each window (score), the same."""
+    faces = lfw_training_faces()
+    m = EigenfaceModel.fit(faces, n_components=5, n_laplacian_components=4, mask=face_mask(), log_offset=0.03,
+                           min_std=0.02).replace(cross_components=3)
+    m, _ = fit_weights(m, faces, negative_images()[:2], rounds=1, samples_per_level=100)
+    rng = np.random.default_rng(2)
+    img = 0.05 + 0.6 * rng.random((48, 90))
+    img[9:34, 17:42] = 0.3 * lfw_training_faces()[3]  # a dim face
+    img[:, 60:] = 0.004  # near-black and flat: too flat to score in log units as well
+    win = np.lib.stride_tricks.sliding_window_view(img, (25, 25)).reshape(-1, 25, 25)
+    direct = m.score(win).reshape(24, 66)
+    fin = np.isfinite(direct)
+    assert 0 < fin.sum() < fin.size
+    # torch's single-precision sums lose a little on the windows that are nearly all flat black
+    # (its stride-2 candidates are re-scored exactly by detect)
+    for kw, tol in (({}, 1e-4), ({"backend": "torch"}, 1e-2)):
+        sm = score_map(m, img, **kw)
+        assert np.array_equal(np.isfinite(sm), fin)
+        assert np.max(np.abs(sm - direct)[fin]) < tol
+
+
 def test_stride_two_finds_the_same_best_window(small_model):
     rng = np.random.default_rng(1)
     img = cv2.GaussianBlur(rng.random((120, 160)).astype(np.float32), (0, 0), 3) * 0.5 + 0.25

@@ -8,16 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from capture.errors import FileFormatError, InputError, ShapeError
-from tracking.face.eigenfaces import (
-    MODEL_VERSION,
-    EigenfaceModel,
-    as_crops,
-    as_grey,
-    ellipse_mask,
-    laplacian,
-    load_default,
-    normalise,
-)
+from tracking.face.eigenfaces import MODEL_VERSION, EigenfaceModel, load_default
+from tracking.face.pixels import as_crops, as_grey, ellipse_mask, laplacian, normalise
 from tracking.face.train import face_mask, fit_weights, lfw_training_faces, negative_images
 
 H = W = 25
@@ -254,3 +246,60 @@ def test_save_load_round_trip_with_a_prefilter(tmp_path):
         m.replace(prefilter=pf)  # no threshold
     with pytest.raises(InputError, match="prefilter"):
         m.replace(prefilter=m.prefilter.replace(prefilter=m.prefilter))
+
+
+def test_log_model_scores_the_log_of_grey_values(tmp_path):
+    """A model with a log_offset is the same model fitted on log(grey + offset) crops: a gain on the
+    grey values (a dimmer light) is an offset in the log domain, which normalisation removes."""
+    faces = lfw_training_faces().astype(np.float64)  # float32 as shipped: take the log in float64 on both sides
+    c = 0.03
+    m = EigenfaceModel.fit(faces[:60], n_components=5, n_laplacian_components=4, mask=face_mask(), log_offset=c,
+                           min_std=0.02)
+    ref = EigenfaceModel.fit(np.log(faces[:60] + c), n_components=5, n_laplacian_components=4, mask=face_mask(),
+                             min_std=0.02)
+    assert m.log_offset == c and ref.log_offset is None
+    assert np.allclose(m.intensity.basis, ref.intensity.basis)
+    p = faces[60:65]
+    # (as_crops keeps crops in float32, so the reference's log values are rounded there)
+    assert np.allclose(m.score(p), ref.score(np.log(p + c)), rtol=1e-6, atol=1e-6)
+    assert np.allclose(m.features(p), ref.features(np.log(p + c)), rtol=1e-5, atol=1e-5)
+    # a gain on (grey + offset) is an offset of the log, which normalisation removes
+    assert np.allclose(m.score(0.5 * (p + c) - c), m.score(p), atol=1e-7)
+    # uint8 patches are read as /255 before the log; negative grey values clip to black, NaN stays NaN
+    u = (p[:2] * 255).round().astype(np.uint8)
+    assert np.allclose(m.score(u), m.score(u / 255.0))
+    q = p[:2].copy()
+    q[0, 0, 0] = -5.0
+    assert np.isfinite(m.score(q)).all()
+    q[1, 3, 3] = np.nan
+    assert np.isnan(m.score(q)[1])
+    # the file keeps it; a grey-value model's file reads back as one
+    m2 = EigenfaceModel.load(m.save(tmp_path / "log.npz"))
+    assert m2.log_offset == c and np.array_equal(m2.score(p), m.score(p))
+    assert EigenfaceModel.load(ref.save(tmp_path / "lin.npz")).log_offset is None
+    for bad in (0.0, -0.1, float("nan"), float("inf")):
+        with pytest.raises(InputError, match="log_offset"):
+            m.replace(log_offset=bad)
+
+
+def test_model_files_without_log_offset_read_as_grey_value_models(tmp_path):
+    faces = lfw_training_faces()
+    m = EigenfaceModel.fit(faces[:60], n_components=5)
+    path = m.save(tmp_path / "m.npz")
+    with np.load(path) as z:
+        d = {k: z[k] for k in z.files if k != "log_offset"}
+    np.savez(tmp_path / "old.npz", **d)
+    old = EigenfaceModel.load(tmp_path / "old.npz")
+    assert old.log_offset is None and np.array_equal(old.score(faces[60:]), m.score(faces[60:]))
+
+
+def test_prefilter_must_share_the_log_offset():
+    faces = lfw_training_faces()
+    m = EigenfaceModel.fit(faces[:60], n_components=5, mask=face_mask(), log_offset=0.03)
+    m, _ = fit_weights(m, faces[:60], negative_images()[:2], rounds=1, samples_per_level=50)
+    small = faces[:60, :24, :24].reshape(60, 12, 2, 12, 2).mean(axis=(2, 4))
+    pf = EigenfaceModel.fit(small, n_components=4, mask=face_mask((12, 12)))
+    pf, _ = fit_weights(pf, small, negative_images()[:2], rounds=1, samples_per_level=50)
+    with pytest.raises(InputError, match="log_offset"):
+        m.with_threshold(0.5).replace(prefilter=pf.with_threshold(-1.0))
+    m.with_threshold(0.5).replace(prefilter=pf.replace(log_offset=0.03).with_threshold(-1.0))
