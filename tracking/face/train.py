@@ -617,7 +617,7 @@ def training_faces(extra_faces=None, *, lfw_weight: int = 4, lfw_mirror: bool = 
 
     Returns
     -------
-    faces : (N, 25, 25) float64 grey crops
+    faces : (N, 25, 25) float grey crops (float32, as :func:`as_crops` gives)
     """
     lfw = lfw_training_faces()
     real = np.concatenate([lfw, mirror_crops(lfw)]) if lfw_mirror else lfw
@@ -715,8 +715,8 @@ def train_default(
     t0 = time.perf_counter()
     lfw = lfw_training_faces()
     faces = training_faces(extra_faces, lfw_weight=lfw_weight, lfw_mirror=lfw_mirror)
-    ex = faces[len(faces) - (0 if extra_faces is None else len(extra_faces)):]
-    n_extra = len(ex)
+    n_extra = 0 if extra_faces is None else len(extra_faces)
+    ex = faces[len(faces) - n_extra:]  # training_faces puts the extra faces last
     info = {
         "training_data": {
             "lfw_subset_faces": f"{LFW_TRAIN.start}-{LFW_TRAIN.stop - 1}",
