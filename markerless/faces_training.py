@@ -6,7 +6,8 @@ come from, with :mod:`markerless.synthetic.face` and :mod:`markerless.synthetic.
 
 - :func:`render_face` renders one textured head (an identity, a pose, an expression, a light)
   in front of a background and returns the image and the face's three alignment landmarks
-  (image-left eye, image-right eye, mouth centre, projected from the Candide vertices);
+  (image-left eye, image-right eye, mouth centre, projected from the Candide vertices:
+  :func:`markerless.face_truth.face_landmarks`, where the takes' truth boxes come from too);
 - :func:`render_training_crops` turns many such renders into 25 x 25 crops aligned like the
   ``lfw_subset`` faces (:func:`tracking.face.train.crop_face`);
 - :func:`render_scene` makes a detection test frame: a head at a random place, size, pose and
@@ -40,6 +41,7 @@ import numpy as np
 
 from calibration.camera import Camera
 from capture.errors import InputError
+from markerless.face_truth import face_landmarks, track_landmarks
 from markerless.synthetic.boards import background_image
 from markerless.synthetic.face import face_mesh
 from markerless.synthetic.raster import render
@@ -48,11 +50,7 @@ from tracking.body.quaternion import quat_from_euler, quat_to_matrix
 from tracking.face.train import PATCH_SHAPE, box_from_landmarks, crop_box, crop_face, train_default
 
 __all__ = [
-    "PUPIL_LEFT",
-    "PUPIL_RIGHT",
-    "MOUTH",
     "head_rotation",
-    "face_landmarks",
     "clutter_background",
     "RenderedFace",
     "render_face",
@@ -71,8 +69,6 @@ __all__ = [
     "TRAIN_BACKGROUND_GAIN",
     "train_default_model",
     "default_training_data",
-    "truth_face_boxes",
-    "track_landmarks",
     "take_face_frames",
     "TAKE_TRAIN_SEED_BASE",
 ]
@@ -87,11 +83,6 @@ TRAIN_MAX_PITCH_DEG = 25.0
 #: (``10_000 + seed``) and identification sets, so no test head was seen in training.
 TRAIN_IDENTITY_BASE = 5_000_000
 
-#: Candide vertices whose mean is the subject's left pupil / right pupil / mouth centre.
-PUPIL_LEFT = (67, 68, 71, 72)
-PUPIL_RIGHT = (69, 70, 73, 74)
-MOUTH = (7, 8)
-
 _IOD_M = 0.062  # rough interpupillary distance of the synthetic heads, for framing only
 #: Interpupillary distance as a fraction of the face box width in the lfw_subset alignment.
 CROP_IOD_FRACTION = 8.9 / 25.0
@@ -100,26 +91,6 @@ CROP_IOD_FRACTION = 8.9 / 25.0
 def head_rotation(yaw_deg: float = 0.0, pitch_deg: float = 0.0, roll_deg: float = 0.0) -> np.ndarray:
     """``R = R_y(yaw) R_x(pitch) R_z(roll)`` (3, 3) float64, the convention of the synthetic heads."""
     return quat_to_matrix(quat_from_euler(np.radians([yaw_deg, pitch_deg, roll_deg]), "YXZ"))
-
-
-def face_landmarks(face_vertices_world: np.ndarray, camera: Camera) -> np.ndarray:
-    """The three alignment landmarks of a rendered Candide face, in pixels.
-
-    Parameters
-    ----------
-    face_vertices_world : (113, 3) float64, metres: the ``face`` mesh's vertices
-    camera : Camera
-
-    Returns
-    -------
-    landmarks : (3, 2) float64, pixel-centre coordinates: image-left eye, image-right eye, mouth
-    """
-    v = np.asarray(face_vertices_world, dtype=np.float64)
-    pts = np.stack([v[list(PUPIL_LEFT)].mean(0), v[list(PUPIL_RIGHT)].mean(0), v[list(MOUTH)].mean(0)])
-    px = camera.project_world(pts)
-    if px[0, 0] > px[1, 0]:
-        px[[0, 1]] = px[[1, 0]]
-    return px
 
 
 def clutter_background(size: tuple[int, int], seed: int = 0) -> np.ndarray:
@@ -802,62 +773,6 @@ def default_training_data(
               f"(markerless.faces_training, seed {seed})")
     return {"extra_faces": crops, "negative_crops": near_misses, "mining_images": mining, "calibration_images": calib,
             "extra_faces_source": source}
-
-
-def track_landmarks(cameras, face_track) -> dict[str, np.ndarray]:
-    """The three alignment landmarks of a face track's head in every frame and camera.
-
-    Parameters
-    ----------
-    cameras : sequence of Camera
-    face_track : FaceTrack (metric Candide pose, shape and animation units per frame)
-
-    Returns
-    -------
-    landmarks : {camera: (F, 3, 2) float64 pixels}: image-left eye, image-right eye, mouth centre
-        (:func:`face_landmarks`); NaN where the face is not tracked
-    """
-    from tracking.face.candide import candide_geometry, load_candide, metric_scale
-
-    ft = face_track
-    m = load_candide()
-    s = metric_scale(m, ft.eye_corner_distance_m, ft.shape_units)
-    out = {cam.name: np.full((ft.n_frames, 3, 2), np.nan) for cam in cameras}
-    for f in range(ft.n_frames):
-        if not np.all(np.isfinite(ft.rotation_xyzw[f])):
-            continue
-        R = quat_to_matrix(ft.rotation_xyzw[f])
-        g = candide_geometry(m, ft.shape_units, dict(zip(ft.au_names, ft.au[f])), scale=s, R=R, t=ft.translation_m[f])
-        for cam in cameras:
-            out[cam.name][f] = face_landmarks(g, cam)
-    return out
-
-
-def truth_face_boxes(take_folder: str | os.PathLike) -> dict[str, np.ndarray]:
-    """The true face box of every frame in every camera of a synthetic take with a face.
-
-    The box the detector should find (:func:`tracking.face.train.box_from_landmarks` of the
-    projected eye and mouth landmarks), from ``TAKE/truth/face.json`` and ``TAKE/truth/rig.json``.
-
-    Parameters
-    ----------
-    take_folder : path of a take made by ``markerless synth`` (face-mono, face-stereo, full)
-
-    Returns
-    -------
-    boxes : {camera: (F, 4) float64 (x, y, w, h) pixels}; frame ``f`` of the take (before frame
-        offsets) is row ``f``; NaN rows where the face is not tracked in the truth.
-    """
-    from pathlib import Path
-
-    from calibration.rig import read_rig
-    from tracking.face.facefile import read_face_json
-
-    folder = Path(take_folder)
-    rig = read_rig(folder / "truth" / "rig.json")
-    lm = track_landmarks(rig.cameras, read_face_json(folder / "truth" / "face.json"))
-    return {name: np.stack([box_from_landmarks(l) if np.all(np.isfinite(l)) else np.full(4, np.nan) for l in v])
-            for name, v in lm.items()}
 
 
 #: Seeds of the synthetic face takes :func:`train_default_model` learns from start here (those for

@@ -60,4 +60,6 @@ echo "setup: $("$PY" --version) at $PY; $("$UV" --version)" >&2
 export UV_PYTHON="$PY"
 # use the system trust store (corporate proxies, distro CA bundles)
 export UV_NATIVE_TLS="${UV_NATIVE_TLS:-1}"
-"$UV" sync --frozen --quiet
+# bytecode compiled at install: with PYTHONDONTWRITEBYTECODE set (as on some CI machines) every
+# process would otherwise recompile scipy, OpenCV and torch from source when it imports them
+"$UV" sync --frozen --quiet --compile-bytecode

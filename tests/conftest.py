@@ -10,11 +10,23 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 
 if os.environ.get("PYTEST_XDIST_WORKER"):
-    # `make test` runs one pytest-xdist worker per core: one intra-op thread each, or torch's
-    # convolutions (the face detector's) oversubscribe the cores and run several times slower.
+    # `make test` runs one pytest-xdist worker per core: one thread each for BLAS (OpenBLAS spins
+    # its idle threads; set before numpy is first imported, which it is not yet here), OpenCV and
+    # torch, or they oversubscribe the cores (torch's convolutions ran several times slower).
+    for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(_var, "1")
+    import cv2
     import torch
 
+    cv2.setNumThreads(1)
     torch.set_num_threads(1)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Run the ``slow`` tests first (stable order otherwise): pytest-xdist deals the first quarter
+    of the tests round robin and the rest on demand, so the long ones start early instead of
+    leaving one worker busy at the end while the other idles."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
 DATA_REAL = (REPO / ".." / "shared" / "data-real").resolve()
 
 

@@ -2,7 +2,7 @@
 face-stereo): every frame of every camera, scored against the truth box of the rendered head.
 
 The truth box is the detection window aligned on the projected eye and mouth landmarks
-(:func:`markerless.faces_training.truth_face_boxes`). A detection finds the face when its centre
+(:func:`markerless.face_truth.truth_face_boxes`). A detection finds the face when its centre
 is within 10 % of the face width of the truth box's centre and its width is 0.7-1.4 times the
 truth's; every other detection is a false positive. The heads turn by up to 40 degrees of yaw and
 25 of pitch, with expressions and the take's lighting; their seeds (identities, motion) are not
@@ -16,7 +16,7 @@ import pytest
 
 from capture.frames import iter_frames
 from capture.take import Take
-from markerless.faces_training import truth_face_boxes
+from markerless.face_truth import truth_face_boxes
 from markerless.synthetic.presets import SynthOptions, synthesize
 from tracking.face.detect import detect, match_detections
 from tracking.face.eigenfaces import load_default

@@ -5,8 +5,8 @@ The learned score of :class:`~tracking.face.eigenfaces.EigenfaceModel` is linear
 single quadratic region of face space. Faces are not one region: a dark-skinned head lit from the
 side, dim, against a bright wall lies far from a frontally lit pale one, and a quadratic boundary
 wide enough to take both takes in the face-free windows between them. The :class:`Verifier`
-re-scores the windows whose first-stage score reaches its ``gate`` with a two-hidden-layer
-perceptron on the same features (standardised as the first stage does), trained on faces against
+re-scores the windows whose first-stage score reaches its ``gate`` with a small perceptron (one
+hidden layer by default) on the same features, trained on faces against
 the face-free windows that pass the gate (:func:`fit_verifier`):
 
 ``score = s1`` where ``s1 < gate``, else ``gate + softplus(v)`` with ``v`` the network's logit,
@@ -14,8 +14,9 @@ the face-free windows that pass the gate (:func:`fit_verifier`):
 so a window rejected by the first stage always ranks below any it passes, the score is still
 "higher is more face-like", and detection's local maxima, non-maximum suppression and threshold
 calibration work on it unchanged. The features of every window still come from correlations
-(:func:`tracking.face.detect.window_stats`); only the gated windows (a small fraction) go through
-the network, vectorised (no loop over windows), in numpy.
+(:func:`tracking.face.detect.window_stats`); only the gated windows go through the network, in
+float32 blocks (no loop over windows), in numpy. With the shipped model's lenient gate (99.9 % of
+the training faces) that is about half of a frame's windows, a fifth of detection's time.
 """
 
 from __future__ import annotations
@@ -83,21 +84,33 @@ class Verifier:
         -------
         (N,) float64
         """
-        h = np.asarray(Z, dtype=np.float64)
-        for i, (W, b) in enumerate(self.layers):
-            h = h @ W + b
-            if i < len(self.layers) - 1:
-                np.maximum(h, 0.0, out=h)
-        return h[:, 0]
+        Z = np.asarray(Z, dtype=np.float32)
+        W0, b0 = self.layers[0]
+        return self._logit_t(Z.T, W0.T.astype(np.float32), b0.astype(np.float32))
 
-    def rescore(self, s1: np.ndarray, feats: Sequence[np.ndarray], weights) -> np.ndarray:
+    def _logit_t(self, Zt: np.ndarray, W0t: np.ndarray, b0: np.ndarray) -> np.ndarray:
+        """(n,) float64 logits of (F, n) float32 inputs, the first layer given as (W0t, b0)."""
+        h = W0t @ Zt
+        h += b0[:, None]
+        for W, b in self.layers[1:]:
+            np.maximum(h, 0.0, out=h)
+            h = W.T.astype(np.float32) @ h
+            h += b.astype(np.float32)[:, None]
+        return h[0].astype(np.float64)
+
+    def rescore(self, s1: np.ndarray, feats: Sequence[np.ndarray], weights, *, chunk: int = 32768) -> np.ndarray:
         """The two-stage score from first-stage scores and the features they came from.
+
+        The windows that pass the gate are gathered ``chunk`` at a time into a float32
+        (features, windows) block; the standardisation is folded into the first layer, so the block
+        is only clipped before the matrix products.
 
         Parameters
         ----------
         s1 : (...) float64, first-stage scores (NaN and -inf stay as they are)
         feats : list of F arrays shaped like ``s1``, the unclipped features
         weights : FeatureWeights, the first stage's (clip range and standardisation)
+        chunk : int, windows per block (bounds the memory: F x chunk x 4 bytes)
 
         Returns
         -------
@@ -105,10 +118,25 @@ class Verifier:
         """
         out = np.array(s1, dtype=np.float64, copy=True)
         with np.errstate(invalid="ignore"):
-            m = out >= self.gate
-        if m.any():
-            Z = standardised([np.asarray(f)[m] for f in feats], weights)
-            out[m] = self.gate + np.logaddexp(0.0, self.logit(Z))
+            idx = np.flatnonzero(out >= self.gate)
+        if idx.size == 0:
+            return out
+        W0, b0 = self.layers[0]
+        scale = np.asarray(weights.scale, dtype=np.float64)
+        W0t = (W0 / scale[:, None]).T.astype(np.float32)
+        b0f = (b0 - (np.asarray(weights.centre, dtype=np.float64) / scale) @ W0).astype(np.float32)
+        lo = np.asarray(weights.lo, dtype=np.float32)[:, None]
+        hi = np.asarray(weights.hi, dtype=np.float32)[:, None]
+        flat = [np.asarray(f).reshape(-1) for f in feats]
+        flat_out = out.reshape(-1)
+        Zt = np.empty((len(flat), min(int(chunk), idx.size)), dtype=np.float32)
+        for a in range(0, idx.size, int(chunk)):
+            sel = idx[a : a + int(chunk)]
+            Z = Zt[:, : sel.size]
+            for k, f in enumerate(flat):
+                Z[k] = f[sel]
+            np.clip(Z, lo, hi, out=Z)
+            flat_out[sel] = self.gate + np.logaddexp(0.0, self._logit_t(Z, W0t, b0f))
         return out
 
 

@@ -87,7 +87,7 @@ def test_score_map_agrees_with_per_window_scores_of_a_log_model():
     for kw, tol in (({}, 1e-4), ({"backend": "torch"}, 1e-2)):
         sm = score_map(m, img, **kw)
         assert np.array_equal(np.isfinite(sm), fin)
-        assert np.max(np.abs(sm - direct)[fin]) < tol
+        assert np.max(np.abs(sm[fin] - direct[fin])) < tol
 
 
 def test_stride_two_finds_the_same_best_window(small_model):

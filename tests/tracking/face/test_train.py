@@ -162,5 +162,6 @@ def test_train_default_writes_a_loadable_model(tmp_path):
     assert summary["n_training_faces"] == 70 * 2 * 4 + 20  # faces 0-69 and their mirror images, 4 times each
     assert m.cross_components == 6  # asked for 10, capped at the 6 components kept
     assert np.isfinite(m.threshold) and m.weights is not None
+    assert m.verifier is not None and m.verifier.n_inputs == m.n_features
     assert np.array_equal(m.mask, face_mask())
     assert 0.5 < summary["lfw_evaluation"]["auc"] <= 1.0

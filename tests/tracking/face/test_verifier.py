@@ -43,6 +43,33 @@ def test_rescore_keeps_first_stage_scores_below_the_gate():
     assert np.all(out[~below] > np.nanmax(np.where(below & np.isfinite(s1), s1, -np.inf)))  # passed ranks above rejected
 
 
+
+def test_rescore_in_blocks_equals_the_network_on_standardised_features():
+    """rescore folds the standardisation into the first layer and works in float32 blocks: the same
+    scores as the network on standardised, clipped features, whatever the block size."""
+    rng = np.random.default_rng(2)
+    W1, b1 = rng.normal(size=(4, 6)), rng.normal(size=6)
+    W2, b2 = rng.normal(size=(6, 3)), rng.normal(size=3)
+    W3, b3 = rng.normal(size=(3, 1)), rng.normal(size=1)
+    v = Verifier(-0.2, ((W1, b1), (W2, b2), (W3, b3)))
+
+    class Std:
+        lo, hi = np.array([-1.0, -2.0, -np.inf, 0.0]), np.array([1.0, 3.0, 0.5, np.inf])
+        centre, scale = np.array([0.1, -0.3, 0.0, 2.0]), np.array([0.5, 2.0, 1.5, 3.0])
+
+    feats = [rng.normal(0, 2, size=(9, 7)) for _ in range(4)]
+    s1 = rng.normal(size=(9, 7))
+    passed = s1 >= -0.2
+    want = -0.2 + np.logaddexp(0.0, v.logit(standardised([f[passed] for f in feats], Std)))
+    for chunk in (1, 5, 1000):
+        out = v.rescore(s1, feats, Std, chunk=chunk)
+        assert np.array_equal(out[~passed], s1[~passed])
+        assert np.allclose(out[passed], want, rtol=1e-5, atol=1e-5), chunk
+    # and the float64 network by hand
+    Z = (np.clip(np.stack([f[passed] for f in feats], axis=1), Std.lo, Std.hi) - Std.centre) / Std.scale
+    h = np.maximum(np.maximum(Z @ W1 + b1, 0) @ W2 + b2, 0) @ W3 + b3
+    assert np.allclose(out[passed], -0.2 + np.logaddexp(0.0, h[:, 0]), rtol=1e-5, atol=1e-5)
+
 def test_verifier_rejects_bad_layers():
     with pytest.raises(ShapeError):
         Verifier(0.0, ((np.zeros((3, 4)), np.zeros(4)), (np.zeros((5, 1)), np.zeros(1))))  # 4 -> 5 does not chain
