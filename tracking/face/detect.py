@@ -265,7 +265,7 @@ def score_map(model: EigenfaceModel, image, *, stride: int = 1, backend: str = "
         difs = np.tensordot(1.0 / model.intensity.eigenvalues, y**2, axes=1)
         s = -(difs + r / model.intensity.rho) / model.n_mask
     else:
-        s = model._score_features(model._features(y, r, yl, rl, e))
+        s = model._score_stats(y, r, yl, rl, e)
     s[~ok] = -np.inf
     return s
 

@@ -56,6 +56,7 @@ to each pyramid level and every window still follows from correlations.
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 import os
 from collections.abc import Mapping
@@ -581,16 +582,29 @@ class EigenfaceModel:
 
     def _features(self, y, r, yl, rl, e) -> list[np.ndarray]:
         """The feature list; y (K, ...) etc. with any trailing shape."""
+        return list(self._iter_features(y, r, yl, rl, e))
+
+    def _iter_features(self, y, r, yl, rl, e):
+        """The features one at a time, in :meth:`features`' order (the maps of a whole frame need
+        not all be held at once)."""
         sh = (-1,) + (1,) * (y.ndim - 1)
         z = y / np.sqrt(self.intensity.eigenvalues).reshape(sh)
+        yield from z
+        for zi in z:
+            yield zi * zi
         lr = np.log(r / self.intensity.rho)
-        feats = list(z) + list(z * z) + [lr, lr * lr] + _cross(z, self.cross_components)
+        yield lr
+        yield lr * lr
+        yield from _iter_cross(z, self.cross_components)
         if self.laplacian is not None:
             zl = yl / np.sqrt(self.laplacian.eigenvalues).reshape(sh)
             lrl = np.log(rl / self.laplacian.rho)
             le = np.log(e / max(int(self._lap_mask.sum()), 1))
-            feats += list(zl) + list(zl * zl) + [lrl, lrl * lrl, le, le * le] + _cross(zl, self.cross_components)
-        return feats
+            yield from zl
+            for zi in zl:
+                yield zi * zi
+            yield from (lrl, lrl * lrl, le, le * le)
+            yield from _iter_cross(zl, self.cross_components)
 
     def features(self, patches) -> np.ndarray:
         """The DIFS/DFFS features the learned score combines (before clipping).
@@ -610,12 +624,19 @@ class EigenfaceModel:
         x = self.normalise(patches)
         return np.stack(self._features(*self._stats(x)), axis=1)
 
-    def _combine(self, feats: list[np.ndarray]) -> np.ndarray:
+    def _combine(self, feats, shape: tuple | None = None) -> np.ndarray:
+        """The linear learned score of features (a list, or an iterable with ``shape`` given)."""
         wts = self.weights
         a = wts.weights / wts.scale
-        out = np.full(np.shape(feats[0]), wts.bias - float(a @ wts.centre))
+        feats = iter(feats)
+        first = None
+        if shape is None:
+            first = next(feats)
+            shape = np.shape(first)
+        out = np.full(shape, wts.bias - float(a @ wts.centre))
         tmp = np.empty(out.shape)
-        for f, lo, hi, ak in zip(feats, wts.lo, wts.hi, a):
+        chain = feats if first is None else itertools.chain([first], feats)
+        for f, lo, hi, ak in zip(chain, wts.lo, wts.hi, a):
             np.clip(f, lo, hi, out=tmp)
             tmp *= ak
             out += tmp
@@ -625,6 +646,27 @@ class EigenfaceModel:
         """The learned score of feature arrays (any common shape): linear, then the verifier."""
         s = self._combine(feats)
         return s if self.verifier is None else self.verifier.rescore(s, feats, self.weights)
+
+    def _score_stats(self, y, r, yl, rl, e) -> np.ndarray:
+        """The learned score from window statistics (:meth:`_stats`, or a frame's from
+        :func:`tracking.face.detect.window_stats`; any common trailing shape), the same as
+        ``_score_features(_features(...))`` without holding every feature map: the linear score
+        takes the features one at a time, and the verifier recomputes them for the windows past
+        its gate only."""
+        s = self._combine(self._iter_features(y, r, yl, rl, e), np.shape(r))
+        if self.verifier is None:
+            return s
+
+        def at(sel):
+            def rows(a):
+                return None if a is None else a.reshape(a.shape[0], -1)[:, sel]
+
+            def flat(a):
+                return None if a is None else a.reshape(-1)[sel]
+
+            return self._features(rows(y), flat(r), rows(yl), flat(rl), flat(e))
+
+        return self.verifier.rescore(s, at, self.weights)
 
     def _finish(self, s: np.ndarray, p: np.ndarray) -> np.ndarray:
         nan = np.isnan(p).reshape(len(p), -1).any(axis=1)
@@ -650,7 +692,7 @@ class EigenfaceModel:
             return self.log_likelihood(patches)
         p = self._patches(patches)
         x = self._normalised(p)
-        return self._finish(self._score_features(self._features(*self._stats(x))), p)
+        return self._finish(self._score_stats(*self._stats(x)), p)
 
     # ------------------------------------------------------------------ files
 
@@ -680,10 +722,12 @@ class EigenfaceModel:
         return load_model(path)
 
 
-def _cross(z, c: int) -> list[np.ndarray]:
-    """Products z[i] * z[j] for i < j < c (row order)."""
+def _iter_cross(z, c: int):
+    """Products z[i] * z[j] for i < j < c (row order), one at a time."""
     c = min(int(c), len(z))
-    return [z[i] * z[j] for i in range(c) for j in range(i + 1, c)]
+    for i in range(c):
+        for j in range(i + 1, c):
+            yield z[i] * z[j]
 
 
 @functools.lru_cache(maxsize=2)

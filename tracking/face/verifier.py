@@ -98,43 +98,58 @@ class Verifier:
             h += b.astype(np.float32)[:, None]
         return h[0].astype(np.float64)
 
-    def rescore(self, s1: np.ndarray, feats: Sequence[np.ndarray], weights, *, chunk: int = 32768) -> np.ndarray:
+    def rescore(self, s1: np.ndarray, feats, weights, *, chunk: int = 32768) -> np.ndarray:
         """The two-stage score from first-stage scores and the features they came from.
 
-        The windows that pass the gate are gathered ``chunk`` at a time into a float32
+        The windows that pass the gate are taken ``chunk`` at a time into a float32
         (features, windows) block; the standardisation is folded into the first layer, so the block
         is only clipped before the matrix products.
 
         Parameters
         ----------
         s1 : (...) float64, first-stage scores (NaN and -inf stay as they are)
-        feats : list of F arrays shaped like ``s1``, the unclipped features
+        feats : list of F arrays shaped like ``s1``, the unclipped features; or a function
+            taking flat indices into ``s1`` ((n,) int) and returning the F features of those
+            windows as (n,) arrays (so a caller can compute them for the gated windows only)
         weights : FeatureWeights, the first stage's (clip range and standardisation)
-        chunk : int, windows per block (bounds the memory: F x chunk x 4 bytes)
+        chunk : int >= 1, windows per block (bounds the memory: F x chunk x 4 bytes)
 
         Returns
         -------
         (...) float64
         """
+        chunk = int(chunk)
+        if chunk < 1:
+            raise InputError(f"rescore: chunk must be at least 1, got {chunk}")
         out = np.array(s1, dtype=np.float64, copy=True)
         with np.errstate(invalid="ignore"):
             idx = np.flatnonzero(out >= self.gate)
         if idx.size == 0:
             return out
+        if callable(feats):
+            features_at = feats
+        else:
+            flat = [np.asarray(f).reshape(-1) for f in feats]
+
+            def features_at(sel):
+                return [f[sel] for f in flat]
+
         W0, b0 = self.layers[0]
         scale = np.asarray(weights.scale, dtype=np.float64)
         W0t = (W0 / scale[:, None]).T.astype(np.float32)
         b0f = (b0 - (np.asarray(weights.centre, dtype=np.float64) / scale) @ W0).astype(np.float32)
         lo = np.asarray(weights.lo, dtype=np.float32)[:, None]
         hi = np.asarray(weights.hi, dtype=np.float32)[:, None]
-        flat = [np.asarray(f).reshape(-1) for f in feats]
         flat_out = out.reshape(-1)
-        Zt = np.empty((len(flat), min(int(chunk), idx.size)), dtype=np.float32)
-        for a in range(0, idx.size, int(chunk)):
-            sel = idx[a : a + int(chunk)]
+        Zt = np.empty((W0.shape[0], min(chunk, idx.size)), dtype=np.float32)
+        for a in range(0, idx.size, chunk):
+            sel = idx[a : a + chunk]
             Z = Zt[:, : sel.size]
-            for k, f in enumerate(flat):
-                Z[k] = f[sel]
+            fs = features_at(sel)
+            if len(fs) != len(Z):
+                raise ShapeError(f"verifier: expected {len(Z)} features, got {len(fs)}")
+            for k, f in enumerate(fs):
+                Z[k] = f
             np.clip(Z, lo, hi, out=Z)
             flat_out[sel] = self.gate + np.logaddexp(0.0, self._logit_t(Z, W0t, b0f))
         return out

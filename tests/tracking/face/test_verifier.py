@@ -65,6 +65,19 @@ def test_rescore_in_blocks_equals_the_network_on_standardised_features():
         out = v.rescore(s1, feats, Std, chunk=chunk)
         assert np.array_equal(out[~passed], s1[~passed])
         assert np.allclose(out[passed], want, rtol=1e-5, atol=1e-5), chunk
+    # features computed on demand for the gated windows only (what the model's score does)
+    asked = []
+
+    def at(sel):
+        asked.append(sel)
+        return [f.reshape(-1)[sel] for f in feats]
+
+    assert np.array_equal(v.rescore(s1, at, Std, chunk=5), v.rescore(s1, feats, Std))
+    assert np.array_equal(np.concatenate(asked), np.flatnonzero(passed))
+    with pytest.raises(ShapeError):
+        v.rescore(s1, lambda sel: [f.reshape(-1)[sel] for f in feats[:3]], Std)
+    with pytest.raises(InputError):
+        v.rescore(s1, feats, Std, chunk=0)
     # and the float64 network by hand
     Z = (np.clip(np.stack([f[passed] for f in feats], axis=1), Std.lo, Std.hi) - Std.centre) / Std.scale
     h = np.maximum(np.maximum(Z @ W1 + b1, 0) @ W2 + b2, 0) @ W3 + b3
@@ -140,3 +153,15 @@ def test_standardised_clips_then_scales():
 
     Z = standardised([np.array([-3.0, 0.5, 9.0]), np.array([2.0, 0.0, -0.5])], W)
     assert np.allclose(Z, [[-0.25, 1.0], [0.0, 0.0], [0.25, -0.5]])
+
+
+def test_score_from_window_statistics_equals_the_score_of_the_feature_list(verified):
+    """The model's score takes the features one at a time and recomputes them for the gated
+    windows: the same numbers as combining the whole feature list."""
+    _, mv, _ = verified
+    rng = np.random.default_rng(5)
+    win = np.clip(lfw_training_faces()[:40] + rng.normal(0, 0.05, (40, 25, 25)), 0, 1)
+    stats = mv._stats(mv.normalise(win))
+    want = mv._score_features(mv._features(*stats))
+    assert np.sum(want >= mv.verifier.gate) > 0
+    assert np.array_equal(mv._score_stats(*stats), want)
