@@ -27,6 +27,8 @@ def pytest_collection_modifyitems(config, items):
     of the tests round robin and the rest on demand, so the long ones start early instead of
     leaving one worker busy at the end while the other idles."""
     items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+
+
 DATA_REAL = (REPO / ".." / "shared" / "data-real").resolve()
 
 

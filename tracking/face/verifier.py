@@ -16,7 +16,8 @@ so a window rejected by the first stage always ranks below any it passes, the sc
 calibration work on it unchanged. The features of every window still come from correlations
 (:func:`tracking.face.detect.window_stats`); only the gated windows go through the network, in
 float32 blocks (no loop over windows), in numpy. With the shipped model's lenient gate (99.9 % of
-the training faces) that is about half of a frame's windows, a fifth of detection's time.
+the training faces) that is a quarter to a half of a frame's windows (27 % of a 640x480 room frame's,
+53 % of the astronaut's) and about a quarter of detection's time.
 """
 
 from __future__ import annotations
