@@ -43,7 +43,6 @@ def test_rescore_keeps_first_stage_scores_below_the_gate():
     assert np.all(out[~below] > np.nanmax(np.where(below & np.isfinite(s1), s1, -np.inf)))  # passed ranks above rejected
 
 
-
 def test_rescore_in_blocks_equals_the_network_on_standardised_features():
     """rescore folds the standardisation into the first layer and works in float32 blocks: the same
     scores as the network on standardised, clipped features, whatever the block size."""
@@ -82,6 +81,7 @@ def test_rescore_in_blocks_equals_the_network_on_standardised_features():
     Z = (np.clip(np.stack([f[passed] for f in feats], axis=1), Std.lo, Std.hi) - Std.centre) / Std.scale
     h = np.maximum(np.maximum(Z @ W1 + b1, 0) @ W2 + b2, 0) @ W3 + b3
     assert np.allclose(out[passed], -0.2 + np.logaddexp(0.0, h[:, 0]), rtol=1e-5, atol=1e-5)
+
 
 def test_verifier_rejects_bad_layers():
     with pytest.raises(ShapeError):
