@@ -20,9 +20,9 @@ come from, with :mod:`markerless.synthetic.face` and :mod:`markerless.synthetic.
   weight-learning and threshold frames are relit brighter and darker (:func:`relight_background`),
   and both frame sets include face-free views of the takes' room (:func:`room_frame`: tiled
   floors and posters were the takes' false positives) and frames of synthetic face takes
-  (:func:`take_face_frames`, seeds from :data:`TAKE_TRAIN_SEED_BASE`), whose heads also join
-  the training faces: lit, placed and seen in their rooms exactly as ``markerless synth`` renders
-  them (dark faces in front of pale walls were the takes' misses).
+  (:func:`markerless.face_truth.take_face_frames`, seeds from :data:`TAKE_TRAIN_SEED_BASE`), whose
+  heads also join the training faces: lit, placed and seen in their rooms exactly as
+  ``markerless synth`` renders them (dark faces in front of pale walls were the takes' misses).
 
 World frame: Y up; the head looks along +Z towards a camera on the +Z axis looking back at the
 origin (:func:`markerless.synthetic.virtual_rig.look_at`). Head rotation
@@ -41,7 +41,7 @@ import numpy as np
 
 from calibration.camera import Camera
 from capture.errors import InputError
-from markerless.face_truth import face_landmarks, track_landmarks
+from markerless.face_truth import face_landmarks, take_face_frames
 from markerless.synthetic.boards import background_image
 from markerless.synthetic.face import face_mesh
 from markerless.synthetic.raster import render
@@ -69,7 +69,6 @@ __all__ = [
     "TRAIN_BACKGROUND_GAIN",
     "train_default_model",
     "default_training_data",
-    "take_face_frames",
     "TAKE_TRAIN_SEED_BASE",
 ]
 
@@ -779,58 +778,3 @@ def default_training_data(
 #: the threshold 1000 higher): far from the seeds tests and users give ``markerless synth`` (a
 #: take's head, room, motion and light all follow its seed).
 TAKE_TRAIN_SEED_BASE = 6_000_000
-
-
-def _take_frames(job: tuple) -> list:
-    """One take's frames for :func:`take_face_frames` (module level: pool workers run it)."""
-    from markerless.synthetic.presets import SynthOptions, render_plan_frame, scene_plan
-
-    k, take_seed, frames_per_take, seconds = job
-    preset = ("face-mono", "face-stereo")[k % 2]
-    plan = scene_plan(SynthOptions(preset, seed=take_seed, seconds=float(seconds)))
-    lm = track_landmarks(plan.rig.cameras, plan.face_track)
-    rng = np.random.default_rng([take_seed, 0xFACE])
-    out = []
-    for f in sorted(rng.choice(plan.n_frames, min(int(frames_per_take), plan.n_frames), replace=False)):
-        for cam, img in zip(plan.rig.cameras, render_plan_frame(plan, int(f), take_seed)):
-            if np.all(np.isfinite(lm[cam.name][f])):
-                out.append((img, lm[cam.name][f]))
-    return out
-
-
-def take_face_frames(take_seeds: Sequence[int], frames_per_take: int = 3, *, seconds: float = 3.0,
-                     workers: int | None = None) -> list:
-    """Frames of synthetic face takes as ``markerless synth`` renders them, with their heads' landmarks.
-
-    Take ``k`` is a face-mono take for even ``k`` and a face-stereo one for odd ``k``, with seed
-    ``take_seeds[k]`` (its head, room, motion and light), and shows ``frames_per_take`` frames
-    drawn at random from its ``seconds`` (every camera of each). The frames are the take's renders
-    with its sensor noise, before video encoding. Training uses seeds from
-    :data:`TAKE_TRAIN_SEED_BASE` up.
-
-    Parameters
-    ----------
-    take_seeds : sequence of int
-    frames_per_take : int, >= 1
-    seconds : float, the takes' length
-    workers : int, optional
-        Processes rendering takes in parallel (default: up to 4, one per CPU; 1 renders here).
-        The result does not depend on it.
-
-    Returns
-    -------
-    list of (image (H, W, 3) uint8 BGR, landmarks (3, 2) float64 pixels) pairs, take by take
-    """
-    import multiprocessing as mp
-
-    if frames_per_take < 1:
-        raise InputError(f"take_face_frames: need frames_per_take >= 1, got {frames_per_take}")
-    jobs = [(k, int(s), int(frames_per_take), float(seconds)) for k, s in enumerate(take_seeds)]
-    workers = min(4, os.cpu_count() or 1) if workers is None else max(1, int(workers))
-    if workers == 1 or len(jobs) < 2:
-        parts = [_take_frames(j) for j in jobs]
-    else:
-        # spawn, not fork: the caller may run threads (BLAS, torch)
-        with mp.get_context("spawn").Pool(workers) as pool:
-            parts = pool.map(_take_frames, jobs, chunksize=1)
-    return [item for part in parts for item in part]

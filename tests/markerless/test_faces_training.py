@@ -156,8 +156,8 @@ def test_take_face_frames_are_the_takes_renders(tmp_path):
     its landmarks give the take's truth boxes."""
     from capture.frames import iter_frames
     from capture.take import Take
-    from markerless.face_truth import truth_face_boxes
-    from markerless.faces_training import TAKE_TRAIN_SEED_BASE, take_face_frames
+    from markerless.face_truth import take_face_frames, truth_face_boxes
+    from markerless.faces_training import TAKE_TRAIN_SEED_BASE
     from markerless.synthetic.presets import SynthOptions, scene_plan, synthesize
     from tracking.face.train import box_from_landmarks
 
