@@ -56,7 +56,6 @@ to each pyramid level and every window still follows from correlations.
 from __future__ import annotations
 
 import functools
-import itertools
 import math
 import os
 from collections.abc import Mapping
@@ -625,46 +624,32 @@ class EigenfaceModel:
         return np.stack(self._features(*self._stats(x)), axis=1)
 
     def _combine(self, feats, shape: tuple | None = None) -> np.ndarray:
-        """The linear learned score of features (a list, or an iterable with ``shape`` given)."""
+        """The linear learned score of features: a list, or any iterable with ``shape`` given."""
         wts = self.weights
         a = wts.weights / wts.scale
-        feats = iter(feats)
-        first = None
-        if shape is None:
-            first = next(feats)
-            shape = np.shape(first)
-        out = np.full(shape, wts.bias - float(a @ wts.centre))
+        out = np.full(np.shape(feats[0]) if shape is None else shape, wts.bias - float(a @ wts.centre))
         tmp = np.empty(out.shape)
-        chain = feats if first is None else itertools.chain([first], feats)
-        for f, lo, hi, ak in zip(chain, wts.lo, wts.hi, a):
+        for f, lo, hi, ak in zip(feats, wts.lo, wts.hi, a):
             np.clip(f, lo, hi, out=tmp)
             tmp *= ak
             out += tmp
         return out
 
-    def _score_features(self, feats: list[np.ndarray]) -> np.ndarray:
-        """The learned score of feature arrays (any common shape): linear, then the verifier."""
-        s = self._combine(feats)
-        return s if self.verifier is None else self.verifier.rescore(s, feats, self.weights)
-
     def _score_stats(self, y, r, yl, rl, e) -> np.ndarray:
         """The learned score from window statistics (:meth:`_stats`, or a frame's from
-        :func:`tracking.face.detect.window_stats`; any common trailing shape), the same as
-        ``_score_features(_features(...))`` without holding every feature map: the linear score
-        takes the features one at a time, and the verifier recomputes them for the windows past
-        its gate only."""
+        :func:`tracking.face.detect.window_stats`; any common trailing shape): :meth:`_combine`
+        then the verifier's ``rescore`` of the :meth:`_features` list, without holding every
+        feature map: the linear score takes the features one at a time, and the verifier
+        recomputes them for the windows past its gate only."""
         s = self._combine(self._iter_features(y, r, yl, rl, e), np.shape(r))
         if self.verifier is None:
             return s
 
         def at(sel):
-            def rows(a):
-                return None if a is None else a.reshape(a.shape[0], -1)[:, sel]
+            def take(a):  # (K, *window shape) -> (K, n); (*window shape) -> (n,)
+                return None if a is None else a.reshape(a.shape[: a.ndim - r.ndim] + (-1,))[..., sel]
 
-            def flat(a):
-                return None if a is None else a.reshape(-1)[sel]
-
-            return self._features(rows(y), flat(r), rows(yl), flat(rl), flat(e))
+            return self._features(*(take(a) for a in (y, r, yl, rl, e)))
 
         return self.verifier.rescore(s, at, self.weights)
 

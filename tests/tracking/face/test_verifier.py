@@ -162,6 +162,7 @@ def test_score_from_window_statistics_equals_the_score_of_the_feature_list(verif
     rng = np.random.default_rng(5)
     win = np.clip(lfw_training_faces()[:40] + rng.normal(0, 0.05, (40, 25, 25)), 0, 1)
     stats = mv._stats(mv.normalise(win))
-    want = mv._score_features(mv._features(*stats))
+    feats = mv._features(*stats)
+    want = mv.verifier.rescore(mv._combine(feats), feats, mv.weights)
     assert np.sum(want >= mv.verifier.gate) > 0
     assert np.array_equal(mv._score_stats(*stats), want)
