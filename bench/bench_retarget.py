@@ -5,12 +5,13 @@ retargeted onto our 21-joint default skeleton and played forwards and backwards 
 continuous, with real foot contacts and mocap noise) to 10,000 frames. Each row times
 :func:`retarget.retarget.retarget` (rest-pose alignment, root scaling, contact detection and IK)
 and :func:`retarget.gltf_write.write_glb` (keyframe reduction at 0.1 deg / 0.1 mm, LINEAR) onto a
-target built beforehand (its build time is reported apart). Without the real data a procedural
+target built beforehand (its build time is reported apart); the same motion is also written with
+CUBICSPLINE samplers (time, keys and size beside). Without the real data a procedural
 walk of the same length is used.
 
 A second table: the rotation keys key reduction keeps on each CMU file's own skeleton at the
-default 0.1 degree (LINEAR), beside the floor no LINEAR curve within that bound can go under
-(:func:`retarget.keyframes.linear_key_floor`): how much of the remaining gap is the data's jitter.
+default 0.1 degree, LINEAR beside the floor no LINEAR curve within that bound can go under
+(:func:`retarget.keyframes.linear_key_floor`), and CUBICSPLINE with fitted tangents.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 TITLE = "Retarget + write .glb"
-KEYS_TITLE = "Rotation keys at 0.1 deg (LINEAR) on the CMU files, own skeleton"
+KEYS_TITLE = "Rotation keys at 0.1 deg on the CMU files, own skeleton"
 DATA = ROOT / ".." / "shared" / "data-real"
 N_FRAMES = 10_000
 
@@ -90,11 +91,15 @@ def run() -> dict:
                 if best is None or t2 - t0 < best[0]:
                     best = (t2 - t0, t1 - t0, t2 - t1, res, rep)
             total, r_s, w_s, res, rep = best
+            t0 = time.perf_counter()
+            rep_c = write_glb(Path(tmp) / "out.glb", char, res.motion, interpolation="CUBICSPLINE")
+            c_s = time.perf_counter() - t0
             rows.append({
                 "source": name, "target": label, "frames": src.n_frames, "source joints": src.n_joints,
                 "target joints": char.skeleton.n_joints, "retarget s": r_s, "write s": w_s, "total s": total,
                 "target build s": b_s, "IK frames": res.ik["frames"], "key ratio": rep["key_ratio"],
-                "MB": rep["bytes"] / 1e6,
+                "MB": rep["bytes"] / 1e6, "CUBICSPLINE write s": c_s, "CUBICSPLINE key ratio": rep_c["key_ratio"],
+                "CUBICSPLINE MB": rep_c["bytes"] / 1e6,
             })
     return {TITLE: rows, KEYS_TITLE: key_rows()}
 
@@ -108,15 +113,17 @@ def key_rows() -> list[dict]:
     for path in sorted((DATA / "motion").glob("cmu_*.bvh")):
         m = read_bvh(path)
         t = m.times_s()
-        kept = floor = total = 0
+        kept = kept_c = floor = total = 0
         for j in range(m.n_joints):
             if m.skeleton.end_sites[j]:
                 continue
             kept += reduce_channel(t, m.rotations_xyzw[:, j], "rotation", tol).n_keys
+            kept_c += reduce_channel(t, m.rotations_xyzw[:, j], "rotation", tol, interpolation="CUBICSPLINE").n_keys
             floor += linear_key_floor(t, m.rotations_xyzw[:, j], tol, "rotation")
             total += m.n_frames
         rows.append({"file": path.name, "frames": m.n_frames, "channels": total // max(m.n_frames, 1),
-                     "kept %": 100.0 * kept / total, "floor %": 100.0 * floor / total})
+                     "LINEAR kept %": 100.0 * kept / total, "LINEAR floor %": 100.0 * floor / total,
+                     "CUBICSPLINE kept %": 100.0 * kept_c / total})
     return rows
 
 

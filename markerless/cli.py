@@ -299,7 +299,7 @@ def track_body(args) -> None:
 @click.option("-o", "--output", type=click.Path(dir_okay=False), help="The .glb to write.")
 @click.option("--bvh", type=click.Path(dir_okay=False), help="Also write the retargeted motion as BVH.")
 @click.option("--fps", type=float, help="Resample to this frame rate.")
-@click.option("--interpolation", type=click.Choice(["LINEAR", "CUBICSPLINE"]), default="LINEAR", show_default=True, help="glTF sampler interpolation.")
+@click.option("--interpolation", type=click.Choice(["LINEAR", "CUBICSPLINE"]), default="LINEAR", show_default=True, help="glTF sampler interpolation. CUBICSPLINE fits each segment's tangents and keeps about a third of LINEAR's keys (CMU walks at 0.1 deg: 13-16 % of the frames against 37-45 %), at more time per key and three values per key.")
 @click.option("--no-reduce", is_flag=True, help="Keep every frame's key (no keyframe reduction).")
 @click.option("--no-contacts", is_flag=True, help="Do not lock foot contacts with IK.")
 @click.option("--print-map", is_flag=True, help="Print the joint map (a valid --map file) and what was not matched.")

@@ -1,14 +1,23 @@
 """Keyframe reduction per animation channel within an error bound.
 
 Each channel (one joint's rotation, one joint's translation, one mesh's morph weights) is reduced
-on its own, so every glTF sampler gets its own key times. The reduction is Ramer-Douglas-Peucker
-on the interpolation error: start from the first and last keys, evaluate the interpolation the
-file will use (LINEAR: slerp for rotations, lerp otherwise; or CUBICSPLINE) at every original
-frame, and while some frame is further than the bound from its original value, keep the worst
-frame of each offending segment. All segments are refined together (one vectorised pass over
-the channel per level), so 10,000 frames take a few milliseconds per channel. When it stops,
-*every* original frame is within the bound of the reduced curve, evaluated on the float32 key
-times and values that are written.
+on its own, so every glTF sampler gets its own key times. Keys are always original frames, and
+when the reduction stops *every* original frame is within the bound of the reduced curve,
+evaluated on the float32 key times, values and tangents that are written.
+
+- LINEAR (slerp for rotations, lerp otherwise), the default: Ramer-Douglas-Peucker on the
+  interpolation error. Start from the first and last keys, evaluate the interpolation at every
+  original frame, and while some frame is further than the bound from its original value, keep
+  the worst frame of each offending segment. All segments are refined together (one vectorised
+  pass over the channel per level), so 10,000 frames take a few milliseconds per channel. A
+  pruning pass then drops keys whose neighbours cover their span.
+- CUBICSPLINE: each segment's two tangents (glTF keeps an in- and an out-tangent per key, so
+  segments are independent cubics that share their end values) are fitted by least squares to
+  the frames it spans, and keys are chosen front to back, each segment as long as the bound
+  allows. A cubic follows a joint's curve much further than a line: on the CMU walks at 0.1
+  degree, 13-16 % of the keys against 37-45 % for LINEAR (whose floor, over *any* LINEAR curve,
+  is 16-21 %: :func:`linear_key_floor`). It costs about half a millisecond per key (10,000 curvy
+  frames: ~1 s per channel) and three values per key in the file.
 
 Error measures (:class:`ReductionBounds`, defaults after gltfpack):
 
@@ -140,21 +149,21 @@ def channel_error(kind: str, a, b) -> np.ndarray:
     raise InputError(f"unknown channel kind {kind!r}; one of {KINDS}")
 
 
-def _interp(kind, interpolation, t, v, m, a, b, tf):
-    """Interpolate between keys ``a`` and ``b`` (index arrays) at times ``tf``."""
-    dt = t[b] - t[a]
-    u = (tf - t[a]) / dt
-    if interpolation == "CUBICSPLINE":
-        u2, u3 = u * u, u * u * u
-        h00 = 2 * u3 - 3 * u2 + 1
-        h10 = u3 - 2 * u2 + u
-        h01 = -2 * u3 + 3 * u2
-        h11 = u3 - u2
-        out = h00[:, None] * v[a] + (dt * h10)[:, None] * m[a] + h01[:, None] * v[b] + (dt * h11)[:, None] * m[b]
-        return qn.quat_normalize(out) if kind == "rotation" else out
+def _linear(kind, va, vb, u):
+    """LINEAR interpolation between key values va and vb (n, c) at fractions u (n,): slerp for rotations."""
     if kind == "rotation":
-        return _slerp(v[a], v[b], u)
-    return v[a] + u[:, None] * (v[b] - v[a])
+        return _slerp(va, vb, u)
+    return va + u[:, None] * (vb - va)
+
+
+def _hermite(kind, va, vb, m_out, m_in, u, dt):
+    """glTF's CUBICSPLINE segment (Appendix C) from va to vb with the out-tangent of a and the
+    in-tangent of b (units per second), at fractions u over segments of length dt; rotations
+    normalised afterwards, as viewers do."""
+    u2, u3 = u * u, u * u * u
+    out = ((2 * u3 - 3 * u2 + 1)[:, None] * va + (dt * (u3 - 2 * u2 + u))[:, None] * m_out
+           + (-2 * u3 + 3 * u2)[:, None] * vb + (dt * (u3 - u2))[:, None] * m_in)
+    return qn.quat_normalize(out) if kind == "rotation" else out
 
 
 def _slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -172,17 +181,6 @@ def _slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
     return out / np.sqrt(np.einsum("ij,ij->i", out, out))[:, None]
 
 
-def _tangents(t: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Finite-difference derivatives (per second) at every key (central inside, one-sided at the ends)."""
-    m = np.zeros_like(v)
-    if len(t) > 2:
-        m[1:-1] = (v[2:] - v[:-2]) / (t[2:] - t[:-2])[:, None]
-    if len(t) > 1:
-        m[0] = (v[1] - v[0]) / (t[1] - t[0])
-        m[-1] = (v[-1] - v[-2]) / (t[-1] - t[-2])
-    return m
-
-
 def evaluate(channel: ReducedChannel, kind: str, times) -> np.ndarray:
     """Evaluate a reduced channel at ``times`` (float64), as a glTF viewer would.
 
@@ -196,36 +194,148 @@ def evaluate(channel: ReducedChannel, kind: str, times) -> np.ndarray:
     v = (channel.values[:, 1] if cubic else channel.values).astype(np.float64)
     if len(t) == 1:
         return np.repeat(v, len(tf), axis=0)
-    m = channel.values[:, 2].astype(np.float64) if cubic else None
     i = np.clip(np.searchsorted(t, tf, side="right") - 1, 0, len(t) - 2)
-    if cubic:  # the in-tangent of key i+1 is what glTF uses at the segment's end
-        m_end = channel.values[:, 0].astype(np.float64)
-        dt = t[i + 1] - t[i]
-        u = (tf - t[i]) / dt
-        u2, u3 = u * u, u * u * u
-        out = ((2 * u3 - 3 * u2 + 1)[:, None] * v[i] + (dt * (u3 - 2 * u2 + u))[:, None] * m[i]
-               + (-2 * u3 + 3 * u2)[:, None] * v[i + 1] + (dt * (u3 - u2))[:, None] * m_end[i + 1])
-        return qn.quat_normalize(out) if kind == "rotation" else out
-    return _interp(kind, "LINEAR", t, v, None, i, i + 1, tf)
+    dt = t[i + 1] - t[i]
+    u = (tf - t[i]) / dt
+    if cubic:  # the out-tangent of key i and the in-tangent of key i+1
+        m_out = channel.values[:, 2].astype(np.float64)
+        m_in = channel.values[:, 0].astype(np.float64)
+        return _hermite(kind, v[i], v[i + 1], m_out[i], m_in[i + 1], u, dt)
+    return _linear(kind, v[i], v[i + 1], u)
 
 
-def _span_errors(kind, interpolation, t, v, vr, m, a, b):
-    """For each pair (a[i], b[i]) of key indices, the largest error over the frames strictly between."""
-    n = b - a - 1
-    ok = n > 0
-    out = np.zeros(len(a))
-    if not ok.any():
-        return out
-    a, b, n = a[ok], b[ok], n[ok]
-    starts = np.r_[0, np.cumsum(n)[:-1]]
-    fr = np.arange(n.sum()) - np.repeat(starts, n) + np.repeat(a + 1, n)
-    aa, bb = np.repeat(a, n), np.repeat(b, n)
-    err = channel_error(kind, _interp(kind, interpolation, t, vr, m, aa, bb, t[fr]), v[fr])
-    out[ok] = np.maximum.reduceat(err, starts)
+def _fit_tangents(t, v, vr, a, b, fr, seg, u):
+    """Least-squares tangents of CUBICSPLINE segments with their end values fixed.
+
+    Segment s runs from key a[s] to key b[s] with the written values vr there; its interior frames
+    are ``fr[seg == s]`` at fractions ``u``. The out-tangent of a and the in-tangent of b (two
+    unknowns per component, shared design over the components) minimise the squared distance to
+    the original values v, with a 1e-9 relative ridge towards the chord's slope, which also
+    decides segments with fewer than two interior frames. Tangents come back rounded to float32,
+    as written.
+
+    Returns
+    -------
+    m_out, m_in : (S, n) float64, units per second
+    """
+    S = len(a)
+    dt = t[b] - t[a]
+    u2, u3 = u * u, u * u * u
+    g1 = dt[seg] * (u3 - 2 * u2 + u)
+    g2 = dt[seg] * (u3 - u2)
+    base = (2 * u3 - 3 * u2 + 1)[:, None] * vr[a[seg]] + (-2 * u3 + 3 * u2)[:, None] * vr[b[seg]]
+    r = v[fr] - base
+    n11 = _per_segment(np.add, g1 * g1, seg, S)
+    n12 = _per_segment(np.add, g1 * g2, seg, S)
+    n22 = _per_segment(np.add, g2 * g2, seg, S)
+    r1 = _per_segment(np.add, g1[:, None] * r, seg, S)
+    r2 = _per_segment(np.add, g2[:, None] * r, seg, S)
+    tr = n11 + n22
+    lam = np.where(tr > 0, 1e-9 * tr, 1.0)  # no interior frame: the chord's slope
+    chord = (vr[b] - vr[a]) / dt[:, None]
+    q1 = r1 + lam[:, None] * chord
+    q2 = r2 + lam[:, None] * chord
+    a11, a22 = n11 + lam, n22 + lam
+    det = a11 * a22 - n12 * n12
+    m_out = (a22[:, None] * q1 - n12[:, None] * q2) / det[:, None]
+    m_in = (a11[:, None] * q2 - n12[:, None] * q1) / det[:, None]
+    return m_out.astype(np.float32).astype(np.float64), m_in.astype(np.float32).astype(np.float64)
+
+
+def _segments(kind, interpolation, t, v, vr, a, b):
+    """Fit the segments from key a[s] to key b[s] (index arrays, a < b) and measure them.
+
+    Returns
+    -------
+    fr : (N,) int64, the interior frames of all segments, in order
+    seg : (N,) int64, each frame's segment
+    err : (N,) float64, each frame's error against the original value
+    tangents : (m_out, m_in), each (S, n) float64, for CUBICSPLINE; None for LINEAR
+    """
+    n_in = b - a - 1
+    seg = np.repeat(np.arange(len(a)), n_in)
+    starts = np.cumsum(n_in) - n_in
+    fr = np.arange(len(seg)) - starts[seg] + a[seg] + 1
+    dt = t[b] - t[a]
+    u = (t[fr] - t[a[seg]]) / dt[seg]
+    if interpolation == "CUBICSPLINE":
+        m_out, m_in = _fit_tangents(t, v, vr, a, b, fr, seg, u)
+        out = _hermite(kind, vr[a[seg]], vr[b[seg]], m_out[seg], m_in[seg], u, dt[seg])
+        tangents = (m_out, m_in)
+    else:
+        out = _linear(kind, vr[a[seg]], vr[b[seg]], u)
+        tangents = None
+    return fr, seg, channel_error(kind, out, v[fr]), tangents
+
+
+def _per_segment(ufunc, x, seg, S):
+    """``ufunc`` (np.add or np.maximum) of the rows of x (N, ...) per segment, seg (N,) sorted;
+    (S, ...) with 0 for segments without rows."""
+    out = np.zeros((S,) + x.shape[1:])
+    if len(seg):
+        first = np.flatnonzero(np.r_[True, seg[1:] != seg[:-1]])
+        out[seg[first]] = ufunc.reduceat(x, first, axis=0)
     return out
 
 
-def _prune(kind, interpolation, t, v, vr, m, keep, tol):
+def _segment_max(err, seg, S):
+    """(S,) largest error per segment (0 for segments without interior frames)."""
+    return _per_segment(np.maximum, err, seg, S)
+
+
+def _greedy_keys(kind, interpolation, t, v, vr, tol, window: int = 8, block: int = 256) -> np.ndarray:
+    """Keys chosen front to back, each segment reaching as far as the bound allows.
+
+    For a block of ``block`` start frames at once, every end within ``window`` frames of each is
+    fitted and the furthest within the bound kept (one vectorised pass per block, so the walk from
+    key to key costs no fitting); where all ends of the window are good, longer segments are tried
+    at doubling lengths and the last good length refined by bisection. Returns a (K,) bool mask.
+    """
+    K = len(t)
+    keep = np.zeros(K, dtype=bool)
+    keep[0] = keep[-1] = True
+    reach = np.full(K, -1, dtype=np.int64)  # furthest good end within the window, per start
+    whole = np.zeros(K, dtype=bool)  # every end of the window good (and the window short of the end)
+
+    def good(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        _, seg, err, _ = _segments(kind, interpolation, t, v, vr, a, b)
+        return _segment_max(err, seg, len(a)) <= tol
+
+    a = 0
+    while a < K - 1:
+        if reach[a] < 0:
+            starts = np.arange(a, min(K - 1, a + block))
+            n_end = np.minimum(K - 1, starts + window) - starts
+            first = np.cumsum(n_end) - n_end
+            aa = np.repeat(starts, n_end)
+            bb = aa + 1 + np.arange(len(aa)) - np.repeat(first, n_end)
+            ok = good(aa, bb)
+            reach[starts] = np.maximum.reduceat(np.where(ok, bb, -1), first)  # b = a + 1 is always good
+            whole[starts] = np.minimum.reduceat(ok, first) & (starts + window < K - 1)
+        b = int(reach[a])
+        if whole[a]:
+            step, bad = 2 * window, None
+            while bad is None:
+                c = min(K - 1, a + step)
+                if good(np.array([a]), np.array([c]))[0]:
+                    b = c
+                    if c == K - 1:
+                        break
+                    step *= 2
+                else:
+                    bad = c
+            while bad is not None and bad - b > 1:
+                c = (b + bad) // 2
+                if good(np.array([a]), np.array([c]))[0]:
+                    b = c
+                else:
+                    bad = c
+        keep[b] = True
+        a = b
+    return keep
+
+
+def _prune(kind, interpolation, t, v, vr, keep, tol):
     """Drop kept keys whose neighbours interpolate their span within the bound (alternate keys per
     pass, so removals never interact), until no key can go."""
     keep = keep.copy()
@@ -239,21 +349,15 @@ def _prune(kind, interpolation, t, v, vr, m, keep, tol):
             i = i[i % 2 == parity]
             if i.size == 0:
                 continue
-            e = _span_errors(kind, interpolation, t, v, vr, m, kept[i - 1], kept[i + 1])
-            drop = kept[i[e <= tol]]
+            a, b = kept[i - 1], kept[i + 1]
+            _, seg, err, _ = _segments(kind, interpolation, t, v, vr, a, b)
+            drop = kept[i[_segment_max(err, seg, len(a)) <= tol]]
             if drop.size:
                 keep[drop] = False
                 removed = True
         if not removed:
             break
     return keep
-
-
-def _max_error(kind, interpolation, t, v, vr, m, kept):
-    e_keys = float(channel_error(kind, vr[kept], v[kept]).max(initial=0.0))
-    if len(kept) < 2:
-        return e_keys
-    return max(e_keys, float(_span_errors(kind, interpolation, t, v, vr, m, kept[:-1], kept[1:]).max(initial=0.0)))
 
 
 def reduce_channel(times, values, kind: str, tolerance: float, *, interpolation: str = "LINEAR", reduce: bool = True) -> ReducedChannel:
@@ -268,6 +372,7 @@ def reduce_channel(times, values, kind: str, tolerance: float, *, interpolation:
     tolerance : float
         Bound in the kind's unit (radians, metres, scale units, weight units).
     interpolation : {"LINEAR", "CUBICSPLINE"}
+        CUBICSPLINE fits each segment's two tangents to the frames it spans (least squares).
     reduce : bool
         False keeps every key (values still made hemisphere-continuous and float32).
 
@@ -293,13 +398,12 @@ def reduce_channel(times, values, kind: str, tolerance: float, *, interpolation:
     if kind == "rotation":
         v = hemisphere_continuous(v)
     v32 = v.astype(np.float32)
-    vr = v32.astype(np.float64)  # what is written
-    if kind == "rotation":
+    cubic = interpolation == "CUBICSPLINE"
+    vr = v32.astype(np.float64)  # what is written (a viewer normalises a cubic rotation after interpolating)
+    if kind == "rotation" and not cubic:
         vr = qn.quat_normalize(vr)
     t = t32.astype(np.float64)
     K = len(t)
-    cubic = interpolation == "CUBICSPLINE"
-    m = _tangents(t, vr).astype(np.float32).astype(np.float64) if cubic else None
     keep = np.zeros(K, dtype=bool)
     keep[0] = keep[-1] = True
     tol = float(tolerance)
@@ -309,43 +413,46 @@ def reduce_channel(times, values, kind: str, tolerance: float, *, interpolation:
     # their worst frame (and, when long, at their middle too, which bounds the number of passes by
     # about log2(K) even on curves that need most of their keys).
     done = keep.copy()
-    max_err = 0.0
+    if cubic and reduce and K > 2:  # fitted tangents make segments long: front to back is cheap and keeps fewer
+        keep = _greedy_keys(kind, interpolation, t, v, vr, tol)
+        done[:] = True
     while not done.all():
         kept = np.flatnonzero(keep)
-        free = np.flatnonzero(~done)
-        seg = np.searchsorted(kept, free, side="right") - 1
-        a, b = kept[seg], kept[seg + 1]
-        err = channel_error(kind, _interp(kind, interpolation, t, vr, m, a, b, t[free]), v[free])
-        new_group = np.r_[True, seg[1:] != seg[:-1]]
-        starts = np.flatnonzero(new_group)
-        group = np.cumsum(new_group) - 1
-        seg_max = np.maximum.reduceat(err, starts)
-        ok = seg_max[group] <= tol
-        if ok.any():
-            max_err = max(max_err, float(err[ok].max()))
-            done[free[ok]] = True
-        bad_seg = np.flatnonzero(seg_max > tol)
-        if bad_seg.size == 0:
+        a, b = kept[:-1], kept[1:]
+        open_ = (b - a > 1)
+        open_[open_] = ~done[a[open_] + 1]
+        a, b = a[open_], b[open_]
+        if a.size == 0:
             break
-        worst = np.flatnonzero((err == seg_max[group]) & ~ok)
-        g = group[worst]
-        worst = worst[np.r_[True, g[1:] != g[:-1]]]
-        keep[free[worst]] = True
-        done[free[worst]] = True
-        mid = (a[worst] + b[worst]) // 2
-        long = (b[worst] - a[worst]) > 32
-        keep[mid[long]] = True
-        done[mid[long]] = True
+        fr, seg, err, _ = _segments(kind, interpolation, t, v, vr, a, b)
+        seg_max = _segment_max(err, seg, len(a))
+        ok = seg_max[seg] <= tol
+        done[fr[ok]] = True
+        bad = seg_max > tol
+        if not bad.any():
+            break
+        worst = np.flatnonzero(~ok & (err == seg_max[seg]))
+        worst = worst[np.r_[True, seg[worst][1:] != seg[worst][:-1]]]  # the first worst frame of each bad segment
+        keep[fr[worst]] = True
+        done[fr[worst]] = True
+        long = (b - a > 32) & bad
+        mid = (a[long] + b[long]) // 2
+        keep[mid] = True
+        done[mid] = True
     if reduce and K > 2:
-        keep = _prune(kind, interpolation, t, v, vr, m, keep, tol)
+        keep = _prune(kind, interpolation, t, v, vr, keep, tol)
     kept = np.flatnonzero(keep)
-    max_err = _max_error(kind, interpolation, t, v, vr, m, kept)
+    at_keys = qn.quat_normalize(vr[kept]) if kind == "rotation" else vr[kept]  # as a viewer shows them
+    max_err = float(channel_error(kind, at_keys, v[kept]).max(initial=0.0))
+    if len(kept) > 1:
+        _, _, err, tangents = _segments(kind, interpolation, t, v, vr, kept[:-1], kept[1:])
+        max_err = max(max_err, float(err.max(initial=0.0)))
     if cubic:
-        out = np.stack([m[kept], vr[kept], m[kept]], axis=1).astype(np.float32)
-        out[0, 0] = 0.0  # first in-tangent and last out-tangent SHOULD be zero (unused anyway)
-        out[-1, 2] = 0.0
-        if kind == "rotation":
-            out[:, 1] = v32[kept]
+        out = np.zeros((len(kept), 3, v.shape[1]), dtype=np.float32)  # first in- and last out-tangent stay 0 (unused)
+        out[:, 1] = v32[kept]
+        if len(kept) > 1:
+            out[:-1, 2] = tangents[0]
+            out[1:, 0] = tangents[1]
     else:
         out = v32[kept]
     return ReducedChannel(t32[kept], out, interpolation, kept.astype(np.int64), max_err)

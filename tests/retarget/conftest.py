@@ -195,9 +195,21 @@ def _own_world_positions(path, times, animation=0):
             s = an.samplers[ch.sampler]
             kt, kv = acc(s.input)[:, 0], acc(s.output)
             interp = s.interpolation or "LINEAR"
-            if interp == "CUBICSPLINE":
-                kv = kv.reshape(len(kt), 3, -1)[:, 1]  # values only; exact at the keys
             tt = np.clip(times, kt[0], kt[-1])
+            if interp == "CUBICSPLINE" and ch.target.path in ("translation", "rotation", "scale") and len(kt) > 1:
+                # glTF Appendix C: [in-tangent, value, out-tangent] per key, tangents per second
+                kv = kv.reshape(len(kt), 3, -1)
+                k = np.clip(np.searchsorted(kt, tt, side="right") - 1, 0, len(kt) - 2)
+                td = kt[k + 1] - kt[k]
+                p = ((tt - kt[k]) / td)[:, None]
+                val = ((2 * p**3 - 3 * p**2 + 1) * kv[k, 1] + (p**3 - 2 * p**2 + p) * td[:, None] * kv[k, 2]
+                       + (-2 * p**3 + 3 * p**2) * kv[k + 1, 1] + (p**3 - p**2) * td[:, None] * kv[k + 1, 0])
+                if ch.target.path == "rotation":
+                    val /= np.linalg.norm(val, axis=1, keepdims=True)
+                trs[ch.target.node][{"translation": 1, "rotation": 2, "scale": 3}[ch.target.path]] = val
+                continue
+            if interp == "CUBICSPLINE":
+                kv = kv.reshape(len(kt), 3, -1)[:, 1]
             if ch.target.path == "rotation":
                 val = Slerp(kt, Rotation.from_quat(kv))(tt).as_quat() if len(kt) > 1 else np.tile(kv[0], (T, 1))
             elif ch.target.path in ("translation", "scale"):

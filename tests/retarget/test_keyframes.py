@@ -68,6 +68,56 @@ def test_piecewise_linear_curves_keep_their_corners():
     assert reduce_channel(t, np.ones((301, 2)), "weights", 1e-3).kept.tolist() == [0, 300]
 
 
+def test_cubic_curves_need_only_their_knots():
+    """CUBICSPLINE fits the tangents: a cubic polynomial needs its two end keys, and a curve of cubic
+    pieces that meet with a kink (in- and out-tangents differ) needs its knots and no more."""
+    t = np.arange(241) / 60.0
+    poly = np.stack([0.3 * t**3 - 0.8 * t**2 + 0.1 * t + 0.2, -0.05 * t**3 + 0.4 * t, 0.0 * t + 1.0], 1)
+    r = reduce_channel(t, poly, "translation", 1e-6, interpolation="CUBICSPLINE")
+    assert r.kept.tolist() == [0, 240]
+    assert np.allclose(r.values[0, 2], [0.1, 0.4, 0.0], atol=1e-4)  # the polynomial's own slope at t = 0
+    assert reduce_channel(t, poly, "translation", 1e-6).n_keys > 20  # LINEAR needs many
+    knots = [0, 70, 150, 240]
+    rng = np.random.default_rng(3)
+    y = np.zeros((241, 2))
+    for k0, k1 in zip(knots[:-1], knots[1:]):  # C0 pieces: each its own cubic through the shared knot value
+        s = t[k0 : k1 + 1] - t[k0]
+        y[k0 : k1 + 1] = y[k0] + np.outer(s, rng.normal(0, 1, 2)) + np.outer(s**2, rng.normal(0, 1, 2)) + np.outer(s**3, rng.normal(0, 0.5, 2))
+    r = reduce_channel(t, y, "translation", 1e-6, interpolation="CUBICSPLINE")
+    assert r.kept.tolist() == knots
+    assert channel_error("translation", evaluate(r, "translation", t.astype(np.float32)), y).max() <= 1e-6
+    # a rotation about a fixed axis at an angle cubic in time: two keys (quaternion components are
+    # not cubic in time, but within 0.1 degree over 4 s of gentle motion they are close enough)
+    ang = 0.2 * t - 0.05 * t**2 + 0.01 * t**3
+    q = qn.quat_from_axis_angle([0.6, 0.0, 0.8], ang)
+    assert reduce_channel(t, q, "rotation", np.deg2rad(0.1), interpolation="CUBICSPLINE").n_keys <= 3
+
+
+def test_fitted_tangents_are_the_least_squares_solution():
+    """The closed-form 2x2 solve per segment equals numpy's lstsq on the segment's frames."""
+    from retarget.keyframes import _segments
+
+    rng = np.random.default_rng(7)
+    t = np.sort(rng.uniform(0, 3, 60))
+    v = rng.normal(0, 1, (60, 3))
+    a, b = np.array([0, 10, 25, 26]), np.array([10, 25, 26, 59])
+    fr, seg, err, (m_out, m_in) = _segments("translation", "CUBICSPLINE", t, v, v, a, b)
+    for s in range(len(a)):
+        if b[s] - a[s] < 3:  # under two interior frames: the ridge picks the chord's slope
+            if b[s] - a[s] == 1:
+                chord = (v[b[s]] - v[a[s]]) / (t[b[s]] - t[a[s]])
+                assert np.allclose(m_out[s], chord, rtol=1e-6) and np.allclose(m_in[s], chord, rtol=1e-6)
+            continue
+        i = np.arange(a[s] + 1, b[s])
+        dt = t[b[s]] - t[a[s]]
+        u = (t[i] - t[a[s]]) / dt
+        A = np.stack([dt * (u**3 - 2 * u**2 + u), dt * (u**3 - u**2)], 1)
+        R = v[i] - (2 * u**3 - 3 * u**2 + 1)[:, None] * v[a[s]] - (-2 * u**3 + 3 * u**2)[:, None] * v[b[s]]
+        X = np.linalg.lstsq(A, R, rcond=None)[0]
+        assert np.allclose(m_out[s], X[0], rtol=1e-4, atol=1e-5) and np.allclose(m_in[s], X[1], rtol=1e-4, atol=1e-5)
+        assert np.allclose(err[seg == s], np.linalg.norm(A @ np.stack([m_out[s], m_in[s]]) - R, axis=1))
+
+
 def test_hemisphere_and_input_checks():
     q = qn.quat_from_axis_angle([0, 1, 0], np.linspace(0, 6, 50))  # passes through w < 0
     h = hemisphere_continuous(q * np.where(np.arange(50) % 3 == 0, -1, 1)[:, None])
@@ -84,12 +134,13 @@ def test_hemisphere_and_input_checks():
 def test_reduction_on_the_cmu_files(data_real):
     """Reduction on real mocap at the default bounds: every frame of every channel within the bound.
 
-    The CMU data jitters by 0.1-0.5 degree from frame to frame (more than the 0.1 degree bound), so
-    its moving joints keep most keys; the ratio over the whole file (142 joints, fingers and face
-    bones mostly still) is printed and checked to stay below a half. Beside it, the floor no
-    LINEAR curve within the bound can go under (:func:`linear_key_floor`, keys anywhere with any
-    values): 19.0 %, 20.9 % and 16.0 % of the keys, so issue 6's "at most 20 %" cannot hold on
-    02_03 at 0.1 degree.
+    LINEAR: the CMU curves bend by more than 0.1 degree within a few frames, so the moving joints
+    keep many keys; the ratio over the whole file (142 joints, fingers and face bones mostly
+    still) is printed and checked to stay below a half. Beside it, the floor no LINEAR curve
+    within the bound can go under (:func:`linear_key_floor`, keys anywhere with any values):
+    19.0 %, 20.9 % and 16.0 % of the keys, so issue 6's "at most 20 %" cannot hold with LINEAR
+    samplers on 02_03 at 0.1 degree. CUBICSPLINE with fitted tangents holds it on every file
+    (measured 14.9 %, 15.8 %, 12.5 %).
     """
     from retarget.bvh import read_bvh
 
@@ -100,20 +151,26 @@ def test_reduction_on_the_cmu_files(data_real):
             pytest.skip(f"{p} missing")
         m = read_bvh(p)
         t = m.times_s()
-        kept = total = floor = 0
+        kept = kept_c = total = floor = 0
         for j in range(m.n_joints):
             if m.skeleton.end_sites[j]:
                 continue
-            r = reduce_channel(t, m.rotations_xyzw[:, j], "rotation", tol)
-            assert channel_error("rotation", evaluate(r, "rotation", t.astype(np.float32)), m.rotations_xyzw[:, j]).max() <= tol * (1 + 1e-9)
-            f = linear_key_floor(t, m.rotations_xyzw[:, j], tol, "rotation")
+            q = m.rotations_xyzw[:, j]
+            r = reduce_channel(t, q, "rotation", tol)
+            c = reduce_channel(t, q, "rotation", tol, interpolation="CUBICSPLINE")
+            for red in (r, c):
+                assert channel_error("rotation", evaluate(red, "rotation", t.astype(np.float32)), q).max() <= tol * (1 + 1e-9)
+            f = linear_key_floor(t, q, tol, "rotation")
             assert f <= r.n_keys
             kept += r.n_keys
+            kept_c += c.n_keys
             floor += f
             total += m.n_frames
-        print(f"{name}: {kept}/{total} rotation keys kept ({kept / total:.1%}); floor for any LINEAR curve {floor / total:.1%}")
+        print(f"{name}: {kept}/{total} rotation keys kept with LINEAR ({kept / total:.1%}; floor for any LINEAR curve "
+              f"{floor / total:.1%}), {kept_c}/{total} with CUBICSPLINE ({kept_c / total:.1%})")
         assert kept / total < 0.5
         assert 0.1 < floor / total < kept / total
+        assert kept_c / total <= 0.20  # issue 6, at the default bound
         if name == "cmu_iclone_002_03.bvh":
             assert floor / total > 0.20
 

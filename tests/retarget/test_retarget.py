@@ -230,13 +230,15 @@ def test_fill_untracked_and_resample(walk):
         fill_untracked(walk.replace(rotations_xyzw=np.full_like(rot, np.nan)))
 
 
-def test_cmu_walk_onto_cesiumman(cmu_walk, characters, tmp_path, assert_valid, three_load, own_fk):
-    """The issue's acceptance case, checked on the written file."""
+@pytest.mark.parametrize("interpolation", ["LINEAR", "CUBICSPLINE"])
+def test_cmu_walk_onto_cesiumman(cmu_walk, characters, tmp_path, assert_valid, three_load, own_fk, interpolation):
+    """The issue's acceptance case, checked on the written file (with either sampler)."""
     c = read_character(characters / "CesiumMan.glb")
     r = retarget(cmu_walk, c)
     out = tmp_path / "walk.glb"
     contacts = {k: [list(x) for x in v] for k, v in r.contacts.items()}
-    write_glb(out, c, r.motion, extras={"contacts": contacts})
+    rep = write_glb(out, c, r.motion, extras={"contacts": contacts}, interpolation=interpolation)
+    print(f"{interpolation}: {rep['key_ratio']:.1%} of the keys kept")
     assert_valid(out, allowed=("NODE_SKINNED_MESH_NON_ROOT",))  # CesiumMan has that warning itself
     # the clip: 171 frames at 60 fps
     clip_s = 170 / 60
@@ -264,6 +266,9 @@ def test_cmu_walk_onto_cesiumman(cmu_walk, characters, tmp_path, assert_valid, t
         worst = max(worst, foot_slide(P[name], m))
     print(f"CMU walk on CesiumMan: worst foot slide during contacts {worst * 1e3:.2f} mm")
     assert worst <= 0.010
+    if interpolation == "CUBICSPLINE":
+        assert {t["interpolation"] for t in three["clips"][0]["tracks"]} == {"CUBICSPLINE"}
+        return
     # and the retarget did something: without IK the feet slide more
     r0 = retarget(cmu_walk, c, contacts=False)
     P0 = motion_forward_kinematics(r0.motion)[0]
