@@ -13,8 +13,9 @@ evaluated on the float32 key times, values and tangents that are written.
   pruning pass then drops keys whose neighbours cover their span.
 - CUBICSPLINE: each segment's two tangents (glTF keeps an in- and an out-tangent per key, so
   segments are independent cubics that share their end values) are fitted by least squares to
-  the frames it spans, and keys are chosen front to back, each segment as long as the bound
-  allows. A cubic follows a joint's curve much further than a line: on the CMU walks at 0.1
+  the frames it spans (segments without interior frames, as with ``reduce=False``, take the
+  finite-difference slopes), and keys are chosen front to back, each segment as long as the
+  bound allows. A cubic follows a joint's curve much further than a line: on the CMU walks at 0.1
   degree, 13-16 % of the keys against 37-45 % for LINEAR (whose floor, over *any* LINEAR curve,
   is 16-21 %: :func:`linear_key_floor`). It costs about half a millisecond per key (10,000 curvy
   frames: ~1 s per channel) and three values per key in the file.
@@ -34,6 +35,7 @@ A channel always keeps its first and last key (so the clip's duration is explici
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -204,37 +206,37 @@ def evaluate(channel: ReducedChannel, kind: str, times) -> np.ndarray:
     return _linear(kind, v[i], v[i + 1], u)
 
 
-def _fit_tangents(t, v, vr, a, b, fr, seg, u):
+def _fit_tangents(c: _Curve, a, b, fr, seg, u):
     """Least-squares tangents of CUBICSPLINE segments with their end values fixed.
 
-    Segment s runs from key a[s] to key b[s] with the written values vr there; its interior frames
-    are ``fr[seg == s]`` at fractions ``u``. The out-tangent of a and the in-tangent of b (two
-    unknowns per component, shared design over the components) minimise the squared distance to
-    the original values v, with a 1e-9 relative ridge towards the chord's slope, which also
-    decides segments with fewer than two interior frames. Tangents come back rounded to float32,
-    as written.
+    Segment s runs from key a[s] to key b[s] with the written values ``c.vr`` there; its interior
+    frames are ``fr[seg == s]`` at fractions ``u``. The out-tangent of a and the in-tangent of b
+    (two unknowns per component, shared design over the components) minimise the squared distance
+    to the original values ``c.v``, with a 1e-9 relative ridge towards the finite-difference slopes
+    at a and b (``c.slopes``), which also decides segments with fewer than two interior frames
+    (none: those slopes, a Catmull-Rom-like curve). Tangents come back rounded to float32, as
+    written.
 
     Returns
     -------
     m_out, m_in : (S, n) float64, units per second
     """
     S = len(a)
-    dt = t[b] - t[a]
+    dt = c.t[b] - c.t[a]
     u2, u3 = u * u, u * u * u
     g1 = dt[seg] * (u3 - 2 * u2 + u)
     g2 = dt[seg] * (u3 - u2)
-    base = (2 * u3 - 3 * u2 + 1)[:, None] * vr[a[seg]] + (-2 * u3 + 3 * u2)[:, None] * vr[b[seg]]
-    r = v[fr] - base
+    base = (2 * u3 - 3 * u2 + 1)[:, None] * c.vr[a[seg]] + (-2 * u3 + 3 * u2)[:, None] * c.vr[b[seg]]
+    r = c.v[fr] - base
     n11 = _per_segment(np.add, g1 * g1, seg, S)
     n12 = _per_segment(np.add, g1 * g2, seg, S)
     n22 = _per_segment(np.add, g2 * g2, seg, S)
     r1 = _per_segment(np.add, g1[:, None] * r, seg, S)
     r2 = _per_segment(np.add, g2[:, None] * r, seg, S)
     tr = n11 + n22
-    lam = np.where(tr > 0, 1e-9 * tr, 1.0)  # no interior frame: the chord's slope
-    chord = (vr[b] - vr[a]) / dt[:, None]
-    q1 = r1 + lam[:, None] * chord
-    q2 = r2 + lam[:, None] * chord
+    lam = np.where(tr > 0, 1e-9 * tr, 1.0)
+    q1 = r1 + lam[:, None] * c.slopes[a]
+    q2 = r2 + lam[:, None] * c.slopes[b]
     a11, a22 = n11 + lam, n22 + lam
     det = a11 * a22 - n12 * n12
     m_out = (a22[:, None] * q1 - n12[:, None] * q2) / det[:, None]
@@ -242,7 +244,18 @@ def _fit_tangents(t, v, vr, a, b, fr, seg, u):
     return m_out.astype(np.float32).astype(np.float64), m_in.astype(np.float32).astype(np.float64)
 
 
-def _segments(kind, interpolation, t, v, vr, a, b):
+class _Curve(NamedTuple):
+    """One channel as the reduction sees it."""
+
+    kind: str
+    interpolation: str
+    t: np.ndarray  # (K,) float64 key times (the float32 ones written)
+    v: np.ndarray  # (K, n) float64 original values (rotations hemisphere-continuous)
+    vr: np.ndarray  # (K, n) float64 values as written (LINEAR rotations normalised)
+    slopes: np.ndarray | None  # (K, n) finite-difference derivatives of vr, CUBICSPLINE only
+
+
+def _segments(c: _Curve, a, b):
     """Fit the segments from key a[s] to key b[s] (index arrays, a < b) and measure them.
 
     Returns
@@ -256,16 +269,27 @@ def _segments(kind, interpolation, t, v, vr, a, b):
     seg = np.repeat(np.arange(len(a)), n_in)
     starts = np.cumsum(n_in) - n_in
     fr = np.arange(len(seg)) - starts[seg] + a[seg] + 1
-    dt = t[b] - t[a]
-    u = (t[fr] - t[a[seg]]) / dt[seg]
-    if interpolation == "CUBICSPLINE":
-        m_out, m_in = _fit_tangents(t, v, vr, a, b, fr, seg, u)
-        out = _hermite(kind, vr[a[seg]], vr[b[seg]], m_out[seg], m_in[seg], u, dt[seg])
+    dt = c.t[b] - c.t[a]
+    u = (c.t[fr] - c.t[a[seg]]) / dt[seg]
+    if c.interpolation == "CUBICSPLINE":
+        m_out, m_in = _fit_tangents(c, a, b, fr, seg, u)
+        out = _hermite(c.kind, c.vr[a[seg]], c.vr[b[seg]], m_out[seg], m_in[seg], u, dt[seg])
         tangents = (m_out, m_in)
     else:
-        out = _linear(kind, vr[a[seg]], vr[b[seg]], u)
+        out = _linear(c.kind, c.vr[a[seg]], c.vr[b[seg]], u)
         tangents = None
-    return fr, seg, channel_error(kind, out, v[fr]), tangents
+    return fr, seg, channel_error(c.kind, out, c.v[fr]), tangents
+
+
+def _slopes(t: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Finite-difference derivatives (per second) at every key (central inside, one-sided at the ends)."""
+    m = np.zeros_like(v)
+    if len(t) > 2:
+        m[1:-1] = (v[2:] - v[:-2]) / (t[2:] - t[:-2])[:, None]
+    if len(t) > 1:
+        m[0] = (v[1] - v[0]) / (t[1] - t[0])
+        m[-1] = (v[-1] - v[-2]) / (t[-1] - t[-2])
+    return m
 
 
 def _per_segment(ufunc, x, seg, S):
@@ -283,7 +307,7 @@ def _segment_max(err, seg, S):
     return _per_segment(np.maximum, err, seg, S)
 
 
-def _greedy_keys(kind, interpolation, t, v, vr, tol, window: int = 8, block: int = 256) -> np.ndarray:
+def _greedy_keys(c: _Curve, tol: float, window: int = 8, block: int = 256) -> np.ndarray:
     """Keys chosen front to back, each segment reaching as far as the bound allows.
 
     For a block of ``block`` start frames at once, every end within ``window`` frames of each is
@@ -291,14 +315,14 @@ def _greedy_keys(kind, interpolation, t, v, vr, tol, window: int = 8, block: int
     key to key costs no fitting); where all ends of the window are good, longer segments are tried
     at doubling lengths and the last good length refined by bisection. Returns a (K,) bool mask.
     """
-    K = len(t)
+    K = len(c.t)
     keep = np.zeros(K, dtype=bool)
     keep[0] = keep[-1] = True
     reach = np.full(K, -1, dtype=np.int64)  # furthest good end within the window, per start
     whole = np.zeros(K, dtype=bool)  # every end of the window good (and the window short of the end)
 
     def good(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        _, seg, err, _ = _segments(kind, interpolation, t, v, vr, a, b)
+        _, seg, err, _ = _segments(c, a, b)
         return _segment_max(err, seg, len(a)) <= tol
 
     a = 0
@@ -316,26 +340,26 @@ def _greedy_keys(kind, interpolation, t, v, vr, tol, window: int = 8, block: int
         if whole[a]:
             step, bad = 2 * window, None
             while bad is None:
-                c = min(K - 1, a + step)
-                if good(np.array([a]), np.array([c]))[0]:
-                    b = c
-                    if c == K - 1:
+                e = min(K - 1, a + step)
+                if good(np.array([a]), np.array([e]))[0]:
+                    b = e
+                    if e == K - 1:
                         break
                     step *= 2
                 else:
-                    bad = c
+                    bad = e
             while bad is not None and bad - b > 1:
-                c = (b + bad) // 2
-                if good(np.array([a]), np.array([c]))[0]:
-                    b = c
+                e = (b + bad) // 2
+                if good(np.array([a]), np.array([e]))[0]:
+                    b = e
                 else:
-                    bad = c
+                    bad = e
         keep[b] = True
         a = b
     return keep
 
 
-def _prune(kind, interpolation, t, v, vr, keep, tol):
+def _prune(c: _Curve, keep, tol):
     """Drop kept keys whose neighbours interpolate their span within the bound (alternate keys per
     pass, so removals never interact), until no key can go."""
     keep = keep.copy()
@@ -350,7 +374,7 @@ def _prune(kind, interpolation, t, v, vr, keep, tol):
             if i.size == 0:
                 continue
             a, b = kept[i - 1], kept[i + 1]
-            _, seg, err, _ = _segments(kind, interpolation, t, v, vr, a, b)
+            _, seg, err, _ = _segments(c, a, b)
             drop = kept[i[_segment_max(err, seg, len(a)) <= tol]]
             if drop.size:
                 keep[drop] = False
@@ -404,6 +428,7 @@ def reduce_channel(times, values, kind: str, tolerance: float, *, interpolation:
         vr = qn.quat_normalize(vr)
     t = t32.astype(np.float64)
     K = len(t)
+    c = _Curve(kind, interpolation, t, v, vr, _slopes(t, vr) if cubic else None)
     keep = np.zeros(K, dtype=bool)
     keep[0] = keep[-1] = True
     tol = float(tolerance)
@@ -414,7 +439,7 @@ def reduce_channel(times, values, kind: str, tolerance: float, *, interpolation:
     # about log2(K) even on curves that need most of their keys).
     done = keep.copy()
     if cubic and reduce and K > 2:  # fitted tangents make segments long: front to back is cheap and keeps fewer
-        keep = _greedy_keys(kind, interpolation, t, v, vr, tol)
+        keep = _greedy_keys(c, tol)
         done[:] = True
     while not done.all():
         kept = np.flatnonzero(keep)
@@ -424,7 +449,7 @@ def reduce_channel(times, values, kind: str, tolerance: float, *, interpolation:
         a, b = a[open_], b[open_]
         if a.size == 0:
             break
-        fr, seg, err, _ = _segments(kind, interpolation, t, v, vr, a, b)
+        fr, seg, err, _ = _segments(c, a, b)
         seg_max = _segment_max(err, seg, len(a))
         ok = seg_max[seg] <= tol
         done[fr[ok]] = True
@@ -440,12 +465,12 @@ def reduce_channel(times, values, kind: str, tolerance: float, *, interpolation:
         keep[mid] = True
         done[mid] = True
     if reduce and K > 2:
-        keep = _prune(kind, interpolation, t, v, vr, keep, tol)
+        keep = _prune(c, keep, tol)
     kept = np.flatnonzero(keep)
     at_keys = qn.quat_normalize(vr[kept]) if kind == "rotation" else vr[kept]  # as a viewer shows them
     max_err = float(channel_error(kind, at_keys, v[kept]).max(initial=0.0))
     if len(kept) > 1:
-        _, _, err, tangents = _segments(kind, interpolation, t, v, vr, kept[:-1], kept[1:])
+        _, _, err, tangents = _segments(c, kept[:-1], kept[1:])
         max_err = max(max_err, float(err.max(initial=0.0)))
     if cubic:
         out = np.zeros((len(kept), 3, v.shape[1]), dtype=np.float32)  # first in- and last out-tangent stay 0 (unused)

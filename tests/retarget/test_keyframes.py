@@ -94,20 +94,19 @@ def test_cubic_curves_need_only_their_knots():
 
 
 def test_fitted_tangents_are_the_least_squares_solution():
-    """The closed-form 2x2 solve per segment equals numpy's lstsq on the segment's frames."""
-    from retarget.keyframes import _segments
+    """The closed-form 2x2 solve per segment equals numpy's lstsq on the segment's frames; a
+    segment without interior frames takes the finite-difference slopes (as ``reduce=False``)."""
+    from retarget.keyframes import _Curve, _segments, _slopes
 
     rng = np.random.default_rng(7)
     t = np.sort(rng.uniform(0, 3, 60))
     v = rng.normal(0, 1, (60, 3))
+    c = _Curve("translation", "CUBICSPLINE", t, v, v, _slopes(t, v))
     a, b = np.array([0, 10, 25, 26]), np.array([10, 25, 26, 59])
-    fr, seg, err, (m_out, m_in) = _segments("translation", "CUBICSPLINE", t, v, v, a, b)
-    for s in range(len(a)):
-        if b[s] - a[s] < 3:  # under two interior frames: the ridge picks the chord's slope
-            if b[s] - a[s] == 1:
-                chord = (v[b[s]] - v[a[s]]) / (t[b[s]] - t[a[s]])
-                assert np.allclose(m_out[s], chord, rtol=1e-6) and np.allclose(m_in[s], chord, rtol=1e-6)
-            continue
+    fr, seg, err, (m_out, m_in) = _segments(c, a, b)
+    assert np.allclose(m_out[2], c.slopes[25], rtol=1e-6) and np.allclose(m_in[2], c.slopes[26], rtol=1e-6)
+    assert np.allclose(c.slopes[1:-1], (v[2:] - v[:-2]) / (t[2:] - t[:-2])[:, None])
+    for s in (0, 1, 3):
         i = np.arange(a[s] + 1, b[s])
         dt = t[b[s]] - t[a[s]]
         u = (t[i] - t[a[s]]) / dt
@@ -115,7 +114,11 @@ def test_fitted_tangents_are_the_least_squares_solution():
         R = v[i] - (2 * u**3 - 3 * u**2 + 1)[:, None] * v[a[s]] - (-2 * u**3 + 3 * u**2)[:, None] * v[b[s]]
         X = np.linalg.lstsq(A, R, rcond=None)[0]
         assert np.allclose(m_out[s], X[0], rtol=1e-4, atol=1e-5) and np.allclose(m_in[s], X[1], rtol=1e-4, atol=1e-5)
-        assert np.allclose(err[seg == s], np.linalg.norm(A @ np.stack([m_out[s], m_in[s]]) - R, axis=1))
+        assert np.allclose(err[seg == s], np.linalg.norm(A @ np.stack([m_out[s], m_in[s]]) - R, axis=1), atol=1e-6)
+    # every key kept: the finite-difference slopes as tangents, and still exact at the keys
+    r = reduce_channel(t, v, "translation", 1e-4, interpolation="CUBICSPLINE", reduce=False)
+    m = _slopes(r.times.astype(np.float64), r.values[:, 1].astype(np.float64))  # of the float32 keys written
+    assert r.n_keys == 60 and np.allclose(r.values[:-1, 2], m[:-1], rtol=1e-5) and np.allclose(r.values[1:, 0], m[1:], rtol=1e-5)
 
 
 def test_hemisphere_and_input_checks():
