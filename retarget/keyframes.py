@@ -206,6 +206,17 @@ def evaluate(channel: ReducedChannel, kind: str, times) -> np.ndarray:
     return _linear(kind, v[i], v[i + 1], u)
 
 
+class _Curve(NamedTuple):
+    """One channel as the reduction sees it."""
+
+    kind: str
+    interpolation: str
+    t: np.ndarray  # (K,) float64 key times (the float32 ones written)
+    v: np.ndarray  # (K, n) float64 original values (rotations hemisphere-continuous)
+    vr: np.ndarray  # (K, n) float64 values as written (LINEAR rotations normalised)
+    slopes: np.ndarray | None  # (K, n) finite-difference derivatives of vr, CUBICSPLINE only
+
+
 def _fit_tangents(c: _Curve, a, b, fr, seg, u):
     """Least-squares tangents of CUBICSPLINE segments with their end values fixed.
 
@@ -242,17 +253,6 @@ def _fit_tangents(c: _Curve, a, b, fr, seg, u):
     m_out = (a22[:, None] * q1 - n12[:, None] * q2) / det[:, None]
     m_in = (a11[:, None] * q2 - n12[:, None] * q1) / det[:, None]
     return m_out.astype(np.float32).astype(np.float64), m_in.astype(np.float32).astype(np.float64)
-
-
-class _Curve(NamedTuple):
-    """One channel as the reduction sees it."""
-
-    kind: str
-    interpolation: str
-    t: np.ndarray  # (K,) float64 key times (the float32 ones written)
-    v: np.ndarray  # (K, n) float64 original values (rotations hemisphere-continuous)
-    vr: np.ndarray  # (K, n) float64 values as written (LINEAR rotations normalised)
-    slopes: np.ndarray | None  # (K, n) finite-difference derivatives of vr, CUBICSPLINE only
 
 
 def _segments(c: _Curve, a, b):
