@@ -143,7 +143,7 @@ def test_reduction_on_the_cmu_files(data_real):
     within the bound can go under (:func:`linear_key_floor`, keys anywhere with any values):
     19.0 %, 20.9 % and 16.0 % of the keys, so issue 6's "at most 20 %" cannot hold with LINEAR
     samplers on 02_03 at 0.1 degree. CUBICSPLINE with fitted tangents holds it on every file
-    (measured 14.9 %, 15.8 %, 12.5 %).
+    (measured 14.9 %, 15.9 %, 12.5 %).
     """
     from retarget.bvh import read_bvh
 
