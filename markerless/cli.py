@@ -232,6 +232,9 @@ def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, fr
               help="Synthetic people among the rendered faces.")
 @click.option("--takes", "n_takes", type=click.IntRange(min=0), default=200, show_default=True,
               help="Synthetic face takes whose heads (two frames each) join the training faces.")
+@click.option("--dark-takes", "n_dark_takes", type=click.IntRange(min=0, max=1000), default=0, show_default=True,
+              help="More synthetic face takes, all with dark-skinned heads, whose heads (two frames each) join the "
+                   "training faces (0 builds the shipped model).")
 @click.option("--components", "n_components", type=click.IntRange(min=1), default=24, show_default=True,
               help="Intensity eigenfaces kept.")
 @click.option("--laplacian-components", type=click.IntRange(min=0), default=16, show_default=True,
@@ -241,8 +244,8 @@ def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, fr
                    "passes; see tracking/face/verifier.py).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of the rendered data.")
 @click.option("--json", "as_json", is_flag=True, help="Print the training summary as JSON.")
-def train_eigenfaces(output, n_candide, n_identities, n_takes, n_components, laplacian_components, no_verifier, seed,
-                     as_json) -> None:
+def train_eigenfaces(output, n_candide, n_identities, n_takes, n_dark_takes, n_components, laplacian_components,
+                     no_verifier, seed, as_json) -> None:
     """Rebuild the eigenface model from its training data.
 
     Face spaces (SVD of contrast-normalised crops) from scikit-image's lfw_subset faces 0-69 and
@@ -257,7 +260,8 @@ def train_eigenfaces(output, n_candide, n_identities, n_takes, n_components, lap
 
     if not as_json:
         click.echo("rendering training faces and scenes, fitting the face spaces and weights (about 45 minutes) ...", err=True)
-    summary = train_default_model(output, n_candide=n_candide, n_identities=n_identities, n_takes=n_takes, seed=seed,
+    summary = train_default_model(output, n_candide=n_candide, n_identities=n_identities, n_takes=n_takes,
+                                  n_dark_takes=n_dark_takes, seed=seed,
                                   n_components=n_components, n_laplacian_components=laplacian_components,
                                   verifier=not no_verifier)
     if as_json:

@@ -590,6 +590,35 @@ def balanced_identities(n: int, base: int = TRAIN_IDENTITY_BASE, bins=TRAIN_SKIN
     return sorted(x for g in got for x in g)
 
 
+#: Seeds of the extra dark-skinned take heads (:func:`dark_take_seeds`) are searched from here
+#: up (``+ 2000 seed``), apart from the takes of :data:`TAKE_TRAIN_SEED_BASE` and far from any
+#: seed a test gives.
+DARK_TAKE_SEED_BASE = 7_000_000
+
+
+def dark_take_seeds(n: int, base: int = DARK_TAKE_SEED_BASE, tone_below: float = TRAIN_SKIN_TONE_BINS[1]) -> list[int]:
+    """The first ``n`` take seeds from ``base`` up whose head (``face_identity(seed)``, as
+    ``markerless synth`` renders it) has a skin tone (mean of its ``skin_bgr``) under ``tone_below``:
+    the darkest of :data:`TRAIN_SKIN_TONE_BINS`' bins, about one seed in five.
+
+    Returns
+    -------
+    list of int, increasing
+    """
+    from markerless.synthetic.face_texture import face_identity
+
+    if n < 0:
+        raise InputError(f"dark_take_seeds: n must be >= 0, got {n}")
+    out, seed = [], int(base)
+    while len(out) < n:
+        if seed - base > 100 * n + 10_000:
+            raise InputError(f"dark_take_seeds: found {len(out)} of {n} heads with a skin tone under {tone_below} from seed {base}")
+        if float(np.mean(face_identity(seed).skin_bgr)) < tone_below:
+            out.append(seed)
+        seed += 1
+    return out
+
+
 def _draw_gain(rng: np.random.Generator, gain_range) -> float:
     lo, hi = gain_range
     return float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
@@ -678,6 +707,7 @@ def train_default_model(
     n_rooms: int = 40,
     n_takes: int = 200,
     n_calibration_takes: int = 60,
+    n_dark_takes: int = 0,
     seed: int = 0,
     **train_kwargs,
 ) -> dict:
@@ -688,7 +718,7 @@ def train_default_model(
     ----------
     output_path : path, optional
         Default: the shipped ``tracking/face/data/eigenfaces_default.npz``.
-    n_candide, n_identities, n_backgrounds, n_scenes, max_yaw_deg, max_pitch_deg, background_gain, n_rooms, n_takes, n_calibration_takes, seed
+    n_candide, n_identities, n_backgrounds, n_scenes, max_yaw_deg, max_pitch_deg, background_gain, n_rooms, n_takes, n_calibration_takes, n_dark_takes, seed
         See :func:`default_training_data`.
     **train_kwargs
         Passed to :func:`tracking.face.train.train_default`.
@@ -700,7 +730,7 @@ def train_default_model(
     data = default_training_data(n_candide=n_candide, n_identities=n_identities, n_backgrounds=n_backgrounds,
                                  n_scenes=n_scenes, max_yaw_deg=max_yaw_deg, max_pitch_deg=max_pitch_deg,
                                  background_gain=background_gain, n_rooms=n_rooms, n_takes=n_takes,
-                                 n_calibration_takes=n_calibration_takes, seed=seed)
+                                 n_calibration_takes=n_calibration_takes, n_dark_takes=n_dark_takes, seed=seed)
     return train_default(output_path, **data, **train_kwargs)
 
 
@@ -716,6 +746,7 @@ def default_training_data(
     n_rooms: int = 40,
     n_takes: int = 200,
     n_calibration_takes: int = 60,
+    n_dark_takes: int = 0,
     seed: int = 0,
 ) -> dict:
     """The rendered training data of the default eigenface model.
@@ -744,6 +775,12 @@ def default_training_data(
         (consecutive from :data:`TAKE_TRAIN_SEED_BASE` ``+ 2000 seed``, the threshold's 1000 higher;
         at most 1000 of each) are far from any a test gives. (Their heads follow the seeds' own
         mix of skin tones, about one dark-skinned head in five, not :func:`balanced_identities`.)
+    n_dark_takes : int
+        More synthetic face takes, all with dark-skinned heads (:func:`dark_take_seeds`, from
+        :data:`DARK_TAKE_SEED_BASE` ``+ 2000 seed``), whose heads (two frames each, every camera)
+        join the training faces only (their frames are not mined). Dark heads, turned and lit from
+        the side, are where the detector misses most. Default 0, the shipped model's data (120
+        measured in session 8: more of those heads found, more false positives elsewhere).
 
     Returns
     -------
@@ -764,12 +801,16 @@ def default_training_data(
     base = TAKE_TRAIN_SEED_BASE + 2000 * int(seed)  # takes: base + k; threshold takes: base + 1000 + k
     takes = take_face_frames(range(base, base + n_takes), 2)
     calib_takes = take_face_frames(range(base + 1000, base + 1000 + n_calibration_takes), 1)
-    if takes:
-        crops = np.concatenate([crops, np.stack([crop_face(img, lm) for img, lm in takes])])
+    if not 0 <= n_dark_takes <= 1000:
+        raise InputError(f"n_dark_takes must be 0..1000, got {n_dark_takes}")
+    dark = take_face_frames(dark_take_seeds(n_dark_takes, DARK_TAKE_SEED_BASE + 2000 * int(seed)), 2) if n_dark_takes else []
+    if takes or dark:
+        crops = np.concatenate([crops, np.stack([crop_face(img, lm) for img, lm in takes + dark])])
     mining += [(img, box_from_landmarks(lm)[None]) for img, lm in takes]
     calib += [(img, box_from_landmarks(lm)[None]) for img, lm in calib_takes]
     source = (f"{n_candide} rendered Candide-3 faces and {len(takes)} heads of {n_takes} synthetic face takes "
-              f"(markerless.faces_training, seed {seed})")
+              + (f"and {len(dark)} heads of {n_dark_takes} takes with dark-skinned heads " if n_dark_takes else "")
+              + f"(markerless.faces_training, seed {seed})")
     return {"extra_faces": crops, "negative_crops": near_misses, "mining_images": mining, "calibration_images": calib,
             "extra_faces_source": source}
 

@@ -17,6 +17,7 @@ from markerless.faces_training import (
     clutter_background,
     TRAIN_SKIN_TONE_BINS,
     balanced_identities,
+    dark_take_seeds,
     relight_background,
     render_face,
     room_frame,
@@ -69,6 +70,18 @@ def test_balanced_identities_spread_over_skin_tones():
     assert np.all(counts == 10), counts  # drawn at random, the darkest bin holds about one face in six
     with pytest.raises(InputError):
         balanced_identities(0)
+
+
+def test_dark_take_seeds_are_the_first_dark_heads():
+    from markerless.synthetic.face_texture import face_identity
+
+    seeds = dark_take_seeds(12, base=5_000)
+    tone = {s: float(np.mean(face_identity(s).skin_bgr)) for s in range(5_000, seeds[-1] + 1)}
+    assert seeds == [s for s, t in tone.items() if t < TRAIN_SKIN_TONE_BINS[1]]  # every dark one, in order, none skipped
+    assert 12 * 2 < len(tone) < 12 * 20  # dark heads are a minority of the seeds, not a rarity
+    assert dark_take_seeds(0) == []
+    with pytest.raises(InputError):
+        dark_take_seeds(-1)
 
 
 def test_room_frame_is_a_face_free_view_of_the_take_room():
@@ -140,10 +153,12 @@ def test_identifies_synthetic_people_better_than_opencv():
 @pytest.mark.slow
 def test_train_default_model_small(tmp_path):
     summary = train_default_model(tmp_path / "m.npz", n_candide=40, n_identities=8, n_backgrounds=2, n_scenes=4,
-                                  n_rooms=1, n_takes=2, n_calibration_takes=1, n_components=6, n_laplacian_components=4,
-                                  prefilter_components=4, prefilter_cross_components=2)
+                                  n_rooms=1, n_takes=2, n_calibration_takes=1, n_dark_takes=1, n_components=6,
+                                  n_laplacian_components=4, prefilter_components=4, prefilter_cross_components=2)
     m = EigenfaceModel.load(tmp_path / "m.npz")
-    assert summary["n_extra_faces"] == 40 + 2 * 3  # a mono and a stereo take, two frames each
+    # a mono and a stereo take, two frames each, and a mono take with a dark-skinned head
+    assert summary["n_extra_faces"] == 40 + 2 * 3 + 2
+    assert "2 heads of 1 takes with dark-skinned heads" in m.info["training_data"]["extra_faces_source"]
     assert m.prefilter is not None and m.prefilter.n_components == 4
     assert m.verifier is not None and m.prefilter.verifier is None
     assert summary["verifier"]["n_positive"] > 0 and summary["verifier"]["n_negative_windows"] > 0
