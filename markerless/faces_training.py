@@ -788,6 +788,9 @@ def default_training_data(
         ``extra_faces``, ``negative_crops``, ``mining_images``, ``calibration_images``,
         ``extra_faces_source``
     """
+    if not (0 <= n_takes <= 1000 and 0 <= n_calibration_takes <= 1000 and 0 <= n_dark_takes <= 1000):
+        raise InputError(f"n_takes, n_calibration_takes and n_dark_takes must be 0..1000, got {n_takes}, "
+                         f"{n_calibration_takes}, {n_dark_takes}")
     pose = {"max_yaw_deg": max_yaw_deg, "max_pitch_deg": max_pitch_deg}
     people = balanced_identities(n_identities, TRAIN_IDENTITY_BASE + 100_000 * int(seed))
     crops, near_misses = render_training_set(n_candide, seed, identities=people, near_misses_per_face=2,
@@ -796,13 +799,9 @@ def default_training_data(
               "n_rooms": n_rooms, **pose}
     mining = training_frames("mining", seed, **frames)
     calib = training_frames("calibration", seed, **frames)
-    if not (0 <= n_takes <= 1000 and 0 <= n_calibration_takes <= 1000):
-        raise InputError(f"n_takes and n_calibration_takes must be 0..1000, got {n_takes}, {n_calibration_takes}")
     base = TAKE_TRAIN_SEED_BASE + 2000 * int(seed)  # takes: base + k; threshold takes: base + 1000 + k
     takes = take_face_frames(range(base, base + n_takes), 2)
     calib_takes = take_face_frames(range(base + 1000, base + 1000 + n_calibration_takes), 1)
-    if not 0 <= n_dark_takes <= 1000:
-        raise InputError(f"n_dark_takes must be 0..1000, got {n_dark_takes}")
     dark = take_face_frames(dark_take_seeds(n_dark_takes, DARK_TAKE_SEED_BASE + 2000 * int(seed)), 2) if n_dark_takes else []
     if takes or dark:
         crops = np.concatenate([crops, np.stack([crop_face(img, lm) for img, lm in takes + dark])])

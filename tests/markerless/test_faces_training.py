@@ -82,6 +82,10 @@ def test_dark_take_seeds_are_the_first_dark_heads():
     assert dark_take_seeds(0) == []
     with pytest.raises(InputError):
         dark_take_seeds(-1)
+    from markerless.faces_training import default_training_data
+
+    with pytest.raises(InputError, match="n_dark_takes"):  # checked before anything is rendered
+        default_training_data(n_dark_takes=1001)
 
 
 def test_room_frame_is_a_face_free_view_of_the_take_room():
