@@ -42,6 +42,13 @@ import numpy as np
 from calibration.camera import Camera
 from capture.errors import InputError
 from markerless.face_truth import face_landmarks, take_face_frames
+from markerless.face_seeds import (  # noqa: F401  (re-exported: the training's own seeds)
+    DARK_TAKE_SEED_BASE,
+    TRAIN_IDENTITY_BASE,
+    TRAIN_SKIN_TONE_BINS,
+    balanced_identities,
+    dark_take_seeds,
+)
 from markerless.synthetic.boards import background_image
 from markerless.synthetic.face import face_mesh
 from markerless.synthetic.raster import render
@@ -76,11 +83,6 @@ __all__ = [
 #: presets (:func:`markerless.synthetic.face.head_motion`), so the shipped model finds their heads.
 TRAIN_MAX_YAW_DEG = 40.0
 TRAIN_MAX_PITCH_DEG = 25.0
-
-#: Identity seeds of the rendered training faces start here, far from the small seeds that
-#: ``markerless synth`` takes (a take's head is ``face_identity(seed)``), the test scenes
-#: (``10_000 + seed``) and identification sets, so no test head was seen in training.
-TRAIN_IDENTITY_BASE = 5_000_000
 
 _IOD_M = 0.062  # rough interpupillary distance of the synthetic heads, for framing only
 #: Interpupillary distance as a fraction of the face box width in the lfw_subset alignment.
@@ -525,11 +527,6 @@ def scene_background(size: tuple[int, int], seed: int, kind: str = "mixed", rng:
     return clutter_background(size, seed=int(seed) + offset)
 
 
-#: Skin-tone bins (mean BGR of the skin colour) the training identities are drawn evenly from
-#: (:func:`balanced_identities`): drawn at random, dark skin is about one face in six of the
-#: rendered set, and the detector then missed most dark-skinned heads in front of light walls.
-TRAIN_SKIN_TONE_BINS = (0.0, 0.4, 0.55, 0.7, 1.01)
-
 #: Range of the gain applied to the backgrounds of training renders and training frames
 #: (log-uniform): a bright wall behind a dark face (or a dark one behind a pale face) changes the
 #: contrast-normalised window most, so the training set must span it deliberately.
@@ -558,65 +555,6 @@ def relight_background(image: np.ndarray, gain: float) -> np.ndarray:
         raise InputError(f"relight_background: expected a uint8 image, got {image.dtype}")
     lut = 255.0 * (np.arange(256) / 255.0) ** (1.0 / float(gain))
     return np.clip(np.rint(lut), 0, 255).astype(np.uint8)[image]
-
-
-def balanced_identities(n: int, base: int = TRAIN_IDENTITY_BASE, bins=TRAIN_SKIN_TONE_BINS) -> list[int]:
-    """``n`` identity seeds from ``base`` up, as evenly spread over the skin-tone bins as possible.
-
-    Seeds are scanned in order and each is kept while its bin (by the mean of
-    :attr:`~markerless.synthetic.face_texture.FaceIdentity.skin_bgr`) is short of its share.
-
-    Returns
-    -------
-    list of int, sorted
-    """
-    from markerless.synthetic.face_texture import face_identity
-
-    if n < 1:
-        raise InputError(f"balanced_identities: n must be >= 1, got {n}")
-    edges = np.asarray(bins, dtype=np.float64)
-    k = len(edges) - 1
-    want = [n // k + (1 if b < n % k else 0) for b in range(k)]
-    got: list[list[int]] = [[] for _ in range(k)]
-    seed = int(base)
-    while any(len(g) < w for g, w in zip(got, want)):
-        if seed - base > 200 * n + 10_000:
-            raise InputError(f"balanced_identities: could not fill the skin-tone bins {tuple(bins)} from seed {base}")
-        tone = float(np.mean(face_identity(seed).skin_bgr))
-        b = int(np.searchsorted(edges, tone, side="right") - 1)
-        if 0 <= b < k and len(got[b]) < want[b]:
-            got[b].append(seed)
-        seed += 1
-    return sorted(x for g in got for x in g)
-
-
-#: Seeds of the extra dark-skinned take heads (:func:`dark_take_seeds`) are searched from here
-#: up (``+ 2000 seed``), apart from the takes of :data:`TAKE_TRAIN_SEED_BASE` and far from any
-#: seed a test gives.
-DARK_TAKE_SEED_BASE = 7_000_000
-
-
-def dark_take_seeds(n: int, base: int = DARK_TAKE_SEED_BASE, tone_below: float = TRAIN_SKIN_TONE_BINS[1]) -> list[int]:
-    """The first ``n`` take seeds from ``base`` up whose head (``face_identity(seed)``, as
-    ``markerless synth`` renders it) has a skin tone (mean of its ``skin_bgr``) under ``tone_below``:
-    the darkest of :data:`TRAIN_SKIN_TONE_BINS`' bins, about one seed in five.
-
-    Returns
-    -------
-    list of int, increasing
-    """
-    from markerless.synthetic.face_texture import face_identity
-
-    if n < 0:
-        raise InputError(f"dark_take_seeds: n must be >= 0, got {n}")
-    out, seed = [], int(base)
-    while len(out) < n:
-        if seed - base > 100 * n + 10_000:
-            raise InputError(f"dark_take_seeds: found {len(out)} of {n} heads with a skin tone under {tone_below} from seed {base}")
-        if float(np.mean(face_identity(seed).skin_bgr)) < tone_below:
-            out.append(seed)
-        seed += 1
-    return out
 
 
 def _draw_gain(rng: np.random.Generator, gain_range) -> float:
