@@ -359,6 +359,41 @@ def _greedy_keys(c: _Curve, tol: float, window: int = 8, block: int = 256) -> np
     return keep
 
 
+def _split_keys(c: _Curve, tol: float) -> np.ndarray:
+    """Ramer-Douglas-Peucker from the first and last keys, every segment refined at once per pass.
+    Returns a (K,) bool mask."""
+    # Segments whose frames are all within the bound are final ("done"); the others are split at
+    # their worst frame (and, when long, at their middle too, which bounds the number of passes by
+    # about log2(K) even on curves that need most of their keys).
+    keep = np.zeros(len(c.t), dtype=bool)
+    keep[0] = keep[-1] = True
+    done = keep.copy()
+    while not done.all():
+        kept = np.flatnonzero(keep)
+        a, b = kept[:-1], kept[1:]
+        open_ = (b - a > 1)
+        open_[open_] = ~done[a[open_] + 1]
+        a, b = a[open_], b[open_]
+        if a.size == 0:
+            break
+        fr, seg, err, _ = _segments(c, a, b)
+        seg_max = _segment_max(err, seg, len(a))
+        ok = seg_max[seg] <= tol
+        done[fr[ok]] = True
+        bad = seg_max > tol
+        if not bad.any():
+            break
+        worst = np.flatnonzero(~ok & (err == seg_max[seg]))
+        worst = worst[np.r_[True, seg[worst][1:] != seg[worst][:-1]]]  # the first worst frame of each bad segment
+        keep[fr[worst]] = True
+        done[fr[worst]] = True
+        long = (b - a > 32) & bad
+        mid = (a[long] + b[long]) // 2
+        keep[mid] = True
+        done[mid] = True
+    return keep
+
+
 def _prune(c: _Curve, keep, tol):
     """Drop kept keys whose neighbours interpolate their span within the bound (alternate keys per
     pass, so removals never interact), until no key can go."""
@@ -429,43 +464,13 @@ def reduce_channel(times, values, kind: str, tolerance: float, *, interpolation:
     t = t32.astype(np.float64)
     K = len(t)
     c = _Curve(kind, interpolation, t, v, vr, _slopes(t, vr) if cubic else None)
-    keep = np.zeros(K, dtype=bool)
-    keep[0] = keep[-1] = True
     tol = float(tolerance)
-    if not reduce or K <= 2:
-        keep[:] = True
-    # Segments whose frames are all within the bound are final ("done"); the others are split at
-    # their worst frame (and, when long, at their middle too, which bounds the number of passes by
-    # about log2(K) even on curves that need most of their keys).
-    done = keep.copy()
-    if cubic and reduce and K > 2:  # fitted tangents make segments long: front to back is cheap and keeps fewer
-        keep = _greedy_keys(c, tol)
-        done[:] = True
-    while not done.all():
-        kept = np.flatnonzero(keep)
-        a, b = kept[:-1], kept[1:]
-        open_ = (b - a > 1)
-        open_[open_] = ~done[a[open_] + 1]
-        a, b = a[open_], b[open_]
-        if a.size == 0:
-            break
-        fr, seg, err, _ = _segments(c, a, b)
-        seg_max = _segment_max(err, seg, len(a))
-        ok = seg_max[seg] <= tol
-        done[fr[ok]] = True
-        bad = seg_max > tol
-        if not bad.any():
-            break
-        worst = np.flatnonzero(~ok & (err == seg_max[seg]))
-        worst = worst[np.r_[True, seg[worst][1:] != seg[worst][:-1]]]  # the first worst frame of each bad segment
-        keep[fr[worst]] = True
-        done[fr[worst]] = True
-        long = (b - a > 32) & bad
-        mid = (a[long] + b[long]) // 2
-        keep[mid] = True
-        done[mid] = True
     if reduce and K > 2:
+        # fitted tangents make segments long: front to back is cheap and keeps fewer
+        keep = _greedy_keys(c, tol) if cubic else _split_keys(c, tol)
         keep = _prune(c, keep, tol)
+    else:
+        keep = np.ones(K, dtype=bool)
     kept = np.flatnonzero(keep)
     at_keys = qn.quat_normalize(vr[kept]) if kind == "rotation" else vr[kept]  # as a viewer shows them
     max_err = float(channel_error(kind, at_keys, v[kept]).max(initial=0.0))
