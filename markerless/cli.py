@@ -235,6 +235,14 @@ def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, fr
 @click.option("--dark-takes", "n_dark_takes", type=click.IntRange(min=0, max=1000), default=0, show_default=True,
               help="More synthetic face takes, all with dark-skinned heads, whose heads (two frames each) join the "
                    "training faces (0 builds the shipped model).")
+@click.option("--calibration-takes", "n_calibration_takes", type=click.IntRange(min=0, max=1000), default=60,
+              show_default=True,
+              help="Synthetic face takes (one frame each, seeds of their own) whose frames join the images the "
+                   "threshold is set on.")
+@click.option("--false-positives", "false_positives_per_frame", type=click.FloatRange(min=0.0, max=10.0), default=0.05,
+              show_default=True,
+              help="False positives allowed per 320 x 240 of the threshold's images: the threshold sits just above "
+                   "that many of their best-scoring face-free windows.")
 @click.option("--components", "n_components", type=click.IntRange(min=1), default=24, show_default=True,
               help="Intensity eigenfaces kept.")
 @click.option("--laplacian-components", type=click.IntRange(min=0), default=16, show_default=True,
@@ -244,15 +252,15 @@ def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, fr
                    "passes; see tracking/face/verifier.py).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of the rendered data.")
 @click.option("--json", "as_json", is_flag=True, help="Print the training summary as JSON.")
-def train_eigenfaces(output, n_candide, n_identities, n_takes, n_dark_takes, n_components, laplacian_components,
-                     no_verifier, seed, as_json) -> None:
+def train_eigenfaces(output, n_candide, n_identities, n_takes, n_dark_takes, n_calibration_takes,
+                     false_positives_per_frame, n_components, laplacian_components, no_verifier, seed, as_json) -> None:
     """Rebuild the eigenface model from its training data.
 
     Face spaces (SVD of contrast-normalised crops) from scikit-image's lfw_subset faces 0-69 and
     rendered Candide-3 faces (alone and in synthetic face takes); score weights learned against
     windows of face-free images, then a small network re-scoring the windows they pass; the
     detection threshold set on other face-free images for 0.05 false positives per 320 x 240
-    frame. lfw_subset faces 70-99 and its 100 non-faces are never used: they are the evaluation
+    frame (--false-positives). lfw_subset faces 70-99 and its 100 non-faces are never used: they are the evaluation
     split, scored at the end (ROC AUC). Takes about 45 minutes on two cores and up to 20 GB of
     memory.
     """
@@ -261,7 +269,8 @@ def train_eigenfaces(output, n_candide, n_identities, n_takes, n_dark_takes, n_c
     if not as_json:
         click.echo("rendering training faces and scenes, fitting the face spaces and weights (about 45 minutes) ...", err=True)
     summary = train_default_model(output, n_candide=n_candide, n_identities=n_identities, n_takes=n_takes,
-                                  n_dark_takes=n_dark_takes, seed=seed,
+                                  n_dark_takes=n_dark_takes, n_calibration_takes=n_calibration_takes,
+                                  false_positives_per_frame=false_positives_per_frame, seed=seed,
                                   n_components=n_components, n_laplacian_components=laplacian_components,
                                   verifier=not no_verifier)
     if as_json:

@@ -113,3 +113,28 @@ def test_detect_faces_bad_input_exits_2(tmp_path):
 def test_train_eigenfaces_help_names_the_evaluation_split():
     r = _run("train-eigenfaces", "--help")
     assert r.returncode == 0 and "70-99" in r.stdout
+
+
+def test_train_eigenfaces_passes_its_options_to_the_training(monkeypatch, tmp_path):
+    from click.testing import CliRunner
+
+    import markerless.faces_training as ft
+    from markerless.cli import cli
+
+    got = {}
+
+    def fake(output, **kw):
+        got.update(kw, output=output)
+        return {"path": output, "n_components": 3, "n_laplacian_components": 0, "n_training_faces": 9,
+                "threshold": 0.5, "lfw_evaluation": {"auc": 0.9}}
+
+    monkeypatch.setattr(ft, "train_default_model", fake)
+    out = str(tmp_path / "m.npz")
+    res = CliRunner().invoke(cli, ["train-eigenfaces", "-o", out, "--dark-takes", "3", "--calibration-takes", "7",
+                                   "--false-positives", "0.025", "--components", "3", "--laplacian-components", "0"])
+    assert res.exit_code == 0, res.output
+    assert got["output"] == out and got["n_dark_takes"] == 3 and got["n_calibration_takes"] == 7
+    assert got["false_positives_per_frame"] == 0.025 and got["n_components"] == 3 and got["verifier"] is True
+    res = CliRunner().invoke(cli, ["train-eigenfaces", "--false-positives", "-1"])
+    assert res.exit_code == 2 and "--false-positives" in res.output
+    assert got["n_calibration_takes"] == 7  # the bad call trained nothing
