@@ -241,7 +241,7 @@ def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, fr
                    "threshold is set on.")
 @click.option("--false-positives", "false_positives_per_frame", type=click.FloatRange(min=0.0, max=10.0), default=0.05,
               show_default=True,
-              help="False positives allowed per 320 x 240 of the threshold's images: the threshold sits just above "
+              help="False positives allowed per 320 x 240 pixels of the threshold's images: the threshold sits just above "
                    "that many of their best-scoring face-free windows.")
 @click.option("--components", "n_components", type=click.IntRange(min=1), default=24, show_default=True,
               help="Intensity eigenfaces kept.")
@@ -260,9 +260,9 @@ def train_eigenfaces(output, n_candide, n_identities, n_takes, n_dark_takes, n_c
     rendered Candide-3 faces (alone and in synthetic face takes); score weights learned against
     windows of face-free images, then a small network re-scoring the windows they pass; the
     detection threshold set on other face-free images for 0.05 false positives per 320 x 240
-    frame (--false-positives). lfw_subset faces 70-99 and its 100 non-faces are never used: they are the evaluation
-    split, scored at the end (ROC AUC). Takes about 45 minutes on two cores and up to 20 GB of
-    memory.
+    frame (--false-positives). lfw_subset faces 70-99 and its 100 non-faces are never used:
+    they are the evaluation split, scored at the end (ROC AUC). Takes about 45 minutes on two
+    cores and up to 20 GB of memory.
     """
     from markerless.faces_training import train_default_model
 
