@@ -12,7 +12,14 @@ import numpy as np
 
 from capture.errors import InputError
 
-__all__ = ["TRAIN_IDENTITY_BASE", "TRAIN_SKIN_TONE_BINS", "DARK_TAKE_SEED_BASE", "balanced_identities", "dark_take_seeds"]
+__all__ = [
+    "TRAIN_IDENTITY_BASE",
+    "TRAIN_SKIN_TONE_BINS",
+    "DARK_TAKE_SEED_BASE",
+    "skin_tone",
+    "balanced_identities",
+    "dark_take_seeds",
+]
 
 #: Identity seeds of the rendered training faces start here, far from the small seeds that
 #: ``markerless synth`` takes (a take's head is ``face_identity(seed)``), the test scenes
@@ -25,6 +32,13 @@ TRAIN_IDENTITY_BASE = 5_000_000
 TRAIN_SKIN_TONE_BINS = (0.0, 0.4, 0.55, 0.7, 1.01)
 
 
+def skin_tone(seed: int) -> float:
+    """The skin tone of seed ``seed``'s head: the mean of ``face_identity(seed).skin_bgr`` (0 black, 1 white)."""
+    from markerless.synthetic.face_texture import face_identity
+
+    return float(np.mean(face_identity(int(seed)).skin_bgr))
+
+
 def balanced_identities(n: int, base: int = TRAIN_IDENTITY_BASE, bins=TRAIN_SKIN_TONE_BINS) -> list[int]:
     """``n`` identity seeds from ``base`` up, as evenly spread over the skin-tone bins as possible.
 
@@ -35,8 +49,6 @@ def balanced_identities(n: int, base: int = TRAIN_IDENTITY_BASE, bins=TRAIN_SKIN
     -------
     list of int, sorted
     """
-    from markerless.synthetic.face_texture import face_identity
-
     if n < 1:
         raise InputError(f"balanced_identities: n must be >= 1, got {n}")
     edges = np.asarray(bins, dtype=np.float64)
@@ -47,8 +59,7 @@ def balanced_identities(n: int, base: int = TRAIN_IDENTITY_BASE, bins=TRAIN_SKIN
     while any(len(g) < w for g, w in zip(got, want)):
         if seed - base > 200 * n + 10_000:
             raise InputError(f"balanced_identities: could not fill the skin-tone bins {tuple(bins)} from seed {base}")
-        tone = float(np.mean(face_identity(seed).skin_bgr))
-        b = int(np.searchsorted(edges, tone, side="right") - 1)
+        b = int(np.searchsorted(edges, skin_tone(seed), side="right") - 1)
         if 0 <= b < k and len(got[b]) < want[b]:
             got[b].append(seed)
         seed += 1
@@ -71,15 +82,13 @@ def dark_take_seeds(n: int, base: int = DARK_TAKE_SEED_BASE, tone_below: float =
     -------
     list of int, increasing
     """
-    from markerless.synthetic.face_texture import face_identity
-
     if n < 0:
         raise InputError(f"dark_take_seeds: n must be >= 0, got {n}")
     out, seed = [], int(base)
     while len(out) < n:
         if seed - base > 100 * n + 10_000:
             raise InputError(f"dark_take_seeds: found {len(out)} of {n} heads with a skin tone under {tone_below} from seed {base}")
-        if float(np.mean(face_identity(seed).skin_bgr)) < tone_below:
+        if skin_tone(seed) < tone_below:
             out.append(seed)
         seed += 1
     return out
