@@ -232,10 +232,10 @@ def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, fr
               help="Synthetic people among the rendered faces.")
 @click.option("--takes", "n_takes", type=click.IntRange(min=0), default=200, show_default=True,
               help="Synthetic face takes whose heads (two frames each) join the training faces.")
-@click.option("--dark-takes", "n_dark_takes", type=click.IntRange(min=0, max=1000), default=0, show_default=True,
+@click.option("--dark-takes", "n_dark_takes", type=click.IntRange(min=0, max=1000), default=120, show_default=True,
               help="More synthetic face takes, all with dark-skinned heads, whose heads (two frames each) join the "
-                   "training faces (0 builds the shipped model).")
-@click.option("--calibration-takes", "n_calibration_takes", type=click.IntRange(min=0, max=1000), default=60,
+                   "training faces.")
+@click.option("--calibration-takes", "n_calibration_takes", type=click.IntRange(min=0, max=1000), default=360,
               show_default=True,
               help="Synthetic face takes (one frame each, seeds of their own) whose frames join the images the "
                    "threshold is set on.")
@@ -261,13 +261,13 @@ def train_eigenfaces(output, n_candide, n_identities, n_takes, n_dark_takes, n_c
     windows of face-free images, then a small network re-scoring the windows they pass; the
     detection threshold set on other face-free images for 0.05 false positives per 320 x 240
     frame (--false-positives). lfw_subset faces 70-99 and its 100 non-faces are never used:
-    they are the evaluation split, scored at the end (ROC AUC). Takes about 45 minutes on two
+    they are the evaluation split, scored at the end (ROC AUC). Takes about 50 minutes on two
     cores and up to 20 GB of memory.
     """
     from markerless.faces_training import train_default_model
 
     if not as_json:
-        click.echo("rendering training faces and scenes, fitting the face spaces and weights (about 45 minutes) ...", err=True)
+        click.echo("rendering training faces and scenes, fitting the face spaces and weights (about 50 minutes) ...", err=True)
     summary = train_default_model(output, n_candide=n_candide, n_identities=n_identities, n_takes=n_takes,
                                   n_dark_takes=n_dark_takes, n_calibration_takes=n_calibration_takes,
                                   false_positives_per_frame=false_positives_per_frame, seed=seed,

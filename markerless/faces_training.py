@@ -644,8 +644,8 @@ def train_default_model(
     background_gain: tuple[float, float] | None = TRAIN_BACKGROUND_GAIN,
     n_rooms: int = 40,
     n_takes: int = 200,
-    n_calibration_takes: int = 60,
-    n_dark_takes: int = 0,
+    n_calibration_takes: int = 360,
+    n_dark_takes: int = 120,
     seed: int = 0,
     **train_kwargs,
 ) -> dict:
@@ -683,8 +683,8 @@ def default_training_data(
     background_gain: tuple[float, float] | None = TRAIN_BACKGROUND_GAIN,
     n_rooms: int = 40,
     n_takes: int = 200,
-    n_calibration_takes: int = 60,
-    n_dark_takes: int = 0,
+    n_calibration_takes: int = 360,
+    n_dark_takes: int = 120,
     seed: int = 0,
 ) -> dict:
     """The rendered training data of the default eigenface model.
@@ -717,8 +717,8 @@ def default_training_data(
         More synthetic face takes, all with dark-skinned heads (:func:`dark_take_seeds`, from
         :data:`DARK_TAKE_SEED_BASE` ``+ 2000 seed``), whose heads (two frames each, every camera)
         join the training faces only (their frames are not mined). Dark heads, turned and lit from
-        the side, are where the detector misses most. Default 0, the shipped model's data (120
-        measured in session 8: more of those heads found, more false positives elsewhere).
+        the side, are where the detector misses most (the shipped model's 120: on the issue's bar
+        takes recall 0.875 -> 0.911, on the lfw_subset split AUC 0.999 -> 0.994).
 
     Returns
     -------

@@ -63,16 +63,16 @@ def test_detector_on_short_face_takes(short_takes):
         n, found, fps, worst = n + a, found + b, fps + c, max(worst, d)
     assert n == 90  # 30 mono frames + 2 x 30 stereo frames
     # the issue's bar is the slow test below (which does not hold yet); here its false-positive
-    # limit, 0.05 per frame (the shipped model with its verifier: 3 in 90 frames)
+    # limit, 0.05 per frame (the shipped model of session 10: 88 of 90 found, 2 false positives)
     assert found / n >= 0.95, (found, n)
     assert fps / n <= 0.05, (fps, n)
     assert worst <= 0.10
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="issue 5 not met: recall 315/360 = 0.875 on these takes (1.00 on the two "
-                   "face-mono heads, 0.75 on the dark-skinned, blond face-stereo head of seed 203, lit from the side "
-                   "in its second half); 0.017 false positives per frame (the bar's 0.05 holds)")
+@pytest.mark.xfail(strict=True, reason="issue 5 not met: recall 328/360 = 0.911 on these takes (1.00 on the two "
+                   "face-mono heads, 0.82 on the dark-skinned, blond face-stereo head of seed 203, lit from the side "
+                   "in its second half); 0.006 false positives per frame (the bar's 0.05 holds)")
 def test_detector_meets_the_issue_bar_on_full_face_takes(tmp_path):
     """The issue's bar: recall >= 0.98, <= 0.05 false positives per frame, centre within 10 %,
     on two 3 s face-mono takes and one 3 s face-stereo take (360 camera frames)."""
