@@ -191,14 +191,21 @@ def detect() -> None:
 @click.option("--coarse", is_flag=True,
               help="Score a stride-2 grid and refine its maxima instead of every window: about 2x faster on "
                    "640 x 480 frames, a few faces fewer.")
-def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, frame_step, max_frames, coarse) -> None:
+@click.option("--no-track", is_flag=True,
+              help="Videos: every frame on its own. By default a face found in two frames is kept in the next "
+                   "ones (up to 10 in a row) while a window near it scores a little below the threshold "
+                   "(tracking.face.follow.TRACK_MARGIN); such detections are marked tracked.")
+def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, frame_step, max_frames, coarse,
+                 no_track) -> None:
     """Find faces in images or videos with the eigenface detector.
 
     Every window of a scale pyramid is scored by its distance from and in the face space (one
     correlation per eigenface, no loop over windows), overlapping boxes are suppressed and the
     rest are kept when they reach the model's threshold (calibrated on face-free images when the
     model was built). Boxes are x, y, width, height in pixels; a score is higher for more
-    face-like windows. SOURCES are image files or videos (every frame, or every N-th).
+    face-like windows. SOURCES are image files or videos (every frame, or every N-th); in a
+    video a face is followed from frame to frame through frames where it scores a little low
+    (turned away, in shadow) unless --no-track.
     """
     from tracking.face.detect_files import iter_detect_files
     from tracking.face.eigenfaces import EigenfaceModel, load_default
@@ -206,7 +213,7 @@ def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, fr
     model = EigenfaceModel.load(model_path) if model_path else load_default()
     kwargs = {"min_size": min_size, "max_size": max_size, "threshold": threshold, "stride": 2 if coarse else 1}
     results = []
-    for res in iter_detect_files(sources, model, frame_step=frame_step, max_frames=max_frames,
+    for res in iter_detect_files(sources, model, frame_step=frame_step, max_frames=max_frames, track=not no_track,
                                  progress=not as_json and sys.stderr.isatty(), **kwargs):
         if as_json:
             results.append(res)
@@ -216,7 +223,7 @@ def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, fr
         click.echo(f"{where}: {len(dets)} face{'s' if len(dets) != 1 else ''}")
         for d in dets:
             x, y, w, h = d["box"]
-            click.echo(f"  box {x:.1f} {y:.1f} {w:.1f} {h:.1f}  score {d['score']:.3f}")
+            click.echo(f"  box {x:.1f} {y:.1f} {w:.1f} {h:.1f}  score {d['score']:.3f}" + ("  (tracked)" if d.get("tracked") else ""))
     if as_json:
         for r in results:
             r.pop("video", None)

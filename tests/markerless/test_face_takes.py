@@ -18,31 +18,55 @@ from capture.frames import iter_frames
 from capture.take import Take
 from markerless.face_truth import truth_face_boxes
 from markerless.synthetic.presets import SynthOptions, synthesize
-from tracking.face.detect import detect, match_detections
+from tracking.face.detect import DEFAULT_ANGLES, candidates, detect, match_detections
 from tracking.face.eigenfaces import load_default
+from tracking.face.follow import TRACK_MARGIN, follow_step
 
 
 def _evaluate(folder):
-    """(frames, found, false positives, worst centre error / face width) over a take."""
+    """Per camera frame of a take, each detector's (found, false positives, centre error / face
+    width or NaN): ``detect`` (every frame on its own) and ``follow`` (each camera's frames in
+    order, :func:`~tracking.face.follow.follow_faces` with its defaults).
+
+    Both come from one scan of each frame (the candidate windows down to the track threshold);
+    the per-frame detections are checked against :func:`detect` on each camera's first frame.
+    """
     model = load_default()
+    thr = model.threshold
     truth = truth_face_boxes(folder)
-    n = found = fps = 0
-    worst = 0.0
+    out = {"detect": [], "follow": []}
+    tracks: dict[str, list] = {}
     for f, frames in iter_frames(Take.open(folder)):
         for cam, img in frames.items():
             box = truth[cam][f]
             H, W = img.shape[:2]
             assert np.all(np.isfinite(box)) and box[0] >= 0 and box[1] >= 0 and box[0] + box[2] <= W and box[1] + box[3] <= H
-            dets = detect(img, model)
-            boxes = np.array([d.box for d in dets]).reshape(-1, 4)
-            hit, fp = match_detections(boxes, box[None], centre_tol=0.10)
-            n += 1
-            found += int(hit[0])
-            fps += int(fp.sum())
-            if hit[0]:
-                b = boxes[~fp][0]
-                worst = max(worst, float(np.hypot(*(b[:2] + b[2:] / 2 - box[:2] - box[2:] / 2)) / box[2]))
-    return n, found, fps, worst
+            first = cam not in tracks
+            b, s = candidates(img, model, thr - TRACK_MARGIN, angles=DEFAULT_ANGLES, stride=1)
+            alone, _ = follow_step([], b, s, threshold=thr, track_threshold=thr)
+            followed, tracks[cam] = follow_step(tracks.get(cam, []), b, s, threshold=thr,
+                                                track_threshold=thr - TRACK_MARGIN)
+            if first:
+                assert [d.to_dict() for d in alone] == [d.to_dict() for d in detect(img, model)]
+            for key, dets in (("detect", alone), ("follow", followed)):
+                boxes = np.array([d.box for d in dets]).reshape(-1, 4)
+                hit, fp = match_detections(boxes, box[None], centre_tol=0.10)
+                err = float("nan")
+                if hit[0]:
+                    m = boxes[~fp][0]
+                    err = float(np.hypot(*(m[:2] + m[2:] / 2 - box[:2] - box[2:] / 2)) / box[2])
+                out[key].append((bool(hit[0]), int(fp.sum()), err))
+    return out
+
+
+def _totals(results):
+    """(frames, found, false positives, worst centre error) per detector over several takes."""
+    tot = {}
+    for key in ("detect", "follow"):
+        rows = [r for res in results for r in res[key]]
+        errs = [e for _, _, e in rows if np.isfinite(e)]
+        tot[key] = (len(rows), sum(h for h, _, _ in rows), sum(n for _, n, _ in rows), max(errs, default=0.0))
+    return tot
 
 
 @pytest.fixture(scope="module")
@@ -56,32 +80,54 @@ def short_takes(tmp_path_factory):
 
 
 def test_detector_on_short_face_takes(short_takes):
-    n = found = fps = 0
-    worst = 0.0
-    for folder in short_takes:
-        a, b, c, d = _evaluate(folder)
-        n, found, fps, worst = n + a, found + b, fps + c, max(worst, d)
+    tot = _totals([_evaluate(f) for f in short_takes])
+    n, found, fps, worst = tot["detect"]
     assert n == 90  # 30 mono frames + 2 x 30 stereo frames
-    # the issue's bar is the slow test below (which does not hold yet); here its false-positive
-    # limit, 0.05 per frame (the shipped model of session 10: 88 of 90 found, 2 false positives)
+    # the issue's bar is the slow test below; here its false-positive limit, 0.05 per frame
+    # (the shipped model of session 10: 88 of 90 found, 2 false positives)
     assert found / n >= 0.95, (found, n)
     assert fps / n <= 0.05, (fps, n)
     assert worst <= 0.10
+    # followed from frame to frame: no face lost that the frames on their own find, no more false
+    # positives than the limit (session 11: 90 of 90, 2)
+    n, found_f, fps_f, worst_f = tot["follow"]
+    assert found_f >= found and found_f / n >= 0.98, (found_f, found, n)
+    assert fps_f / n <= 0.05, (fps_f, n)
+    assert worst_f <= 0.10
+
+
+@pytest.fixture(scope="module")
+def bar_takes(tmp_path_factory):
+    """The issue's bar: two 3 s face-mono takes and one 3 s face-stereo take (360 camera frames)."""
+    root = tmp_path_factory.mktemp("face_bar_takes")
+    results = []
+    for preset, seed in (("face-mono", 201), ("face-mono", 202), ("face-stereo", 203)):
+        synthesize(root / f"{preset}-{seed}", SynthOptions(preset, seed=seed))
+        results.append(_evaluate(root / f"{preset}-{seed}"))
+    return _totals(results)
 
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="issue 5 not met: recall 328/360 = 0.911 on these takes (1.00 on the two "
                    "face-mono heads, 0.82 on the dark-skinned, blond face-stereo head of seed 203, lit from the side "
                    "in its second half); 0.006 false positives per frame (the bar's 0.05 holds)")
-def test_detector_meets_the_issue_bar_on_full_face_takes(tmp_path):
-    """The issue's bar: recall >= 0.98, <= 0.05 false positives per frame, centre within 10 %,
-    on two 3 s face-mono takes and one 3 s face-stereo take (360 camera frames)."""
-    n = found = fps = 0
-    worst = 0.0
-    for preset, seed in (("face-mono", 201), ("face-mono", 202), ("face-stereo", 203)):
-        synthesize(tmp_path / f"{preset}-{seed}", SynthOptions(preset, seed=seed))
-        a, b, c, d = _evaluate(tmp_path / f"{preset}-{seed}")
-        n, found, fps, worst = n + a, found + b, fps + c, max(worst, d)
+def test_detector_meets_the_issue_bar_on_full_face_takes(bar_takes):
+    """The issue's bar, every frame on its own: recall >= 0.98, <= 0.05 false positives per frame,
+    centre within 10 %."""
+    n, found, fps, worst = bar_takes["detect"]
+    assert n == 360
+    assert found / n >= 0.98, (found, n)
+    assert fps / n <= 0.05, (fps, n)
+    assert worst <= 0.10
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="issue 5 not met: followed, recall 346/360 = 0.961 (203: 166/180; its "
+                   "camera 0 loses the head turned 40 degrees away for 14 frames), 0.006 false positives per frame")
+def test_followed_detections_meet_the_issue_bar_on_full_face_takes(bar_takes):
+    """The issue's bar for the video detector (`markerless detect faces VIDEO`): each camera's
+    faces followed from frame to frame."""
+    n, found, fps, worst = bar_takes["follow"]
     assert n == 360
     assert found / n >= 0.98, (found, n)
     assert fps / n <= 0.05, (fps, n)

@@ -61,10 +61,15 @@ class Detection:
     box : (x, y, w, h) float, pixels (OpenCV ``Rect`` convention, see the module docstring)
     score : float
         The model's score of the window (higher is more face-like).
+    tracked : bool
+        Kept below the detection threshold because a face was found near it in the previous
+        frame (:func:`tracking.face.follow.follow_faces`); False for every detection of
+        :func:`detect`.
     """
 
     box: tuple[float, float, float, float]
     score: float
+    tracked: bool = False
 
     @property
     def centre(self) -> tuple[float, float]:
@@ -73,8 +78,12 @@ class Detection:
         return (x + w / 2 - 0.5, y + h / 2 - 0.5)
 
     def to_dict(self) -> dict:
-        """``{"box": [x, y, w, h], "score": s}`` with plain floats (JSON-able)."""
-        return {"box": [round(float(v), 2) for v in self.box], "score": round(float(self.score), 5)}
+        """``{"box": [x, y, w, h], "score": s}`` with plain floats (JSON-able), and
+        ``"tracked": true`` for a tracked detection."""
+        d = {"box": [round(float(v), 2) for v in self.box], "score": round(float(self.score), 5)}
+        if self.tracked:
+            d["tracked"] = True
+        return d
 
 
 # ----------------------------------------------------------------------------------------------

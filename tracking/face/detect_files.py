@@ -2,7 +2,9 @@
 
 What ``markerless detect faces`` runs: :func:`iter_detect_files` reads each path (an image OpenCV
 decodes, or a video read frame by frame with a progress bar) and runs
-:func:`tracking.face.detect.detect` on it; :func:`detect_files` collects the results.
+:func:`tracking.face.detect.detect` on each image and
+:func:`tracking.face.follow.follow_faces` on each video (its frames in order, faces kept through
+weak frames; or every frame on its own); :func:`detect_files` collects the results.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import numpy as np
 from capture.errors import FileFormatError
 from tracking.face.detect import detect
 from tracking.face.eigenfaces import EigenfaceModel, load_default
+from tracking.face.follow import follow_faces
 
 __all__ = ["detect_files", "iter_detect_files", "IMAGE_EXTENSIONS"]
 
@@ -39,6 +42,7 @@ def iter_detect_files(
     frame_step: int = 1,
     max_frames: int | None = None,
     progress: bool = False,
+    track: bool = True,
     **detect_kwargs,
 ) -> Iterator[dict]:
     """Detect faces in image files and the frames of video files, one result at a time.
@@ -54,14 +58,21 @@ def iter_detect_files(
         Stop each video after this many frames used.
     progress : bool
         A progress bar on stderr per video.
+    track : bool
+        Videos: keep a face found in one frame (of those used) through the next frames where it
+        scores below the threshold (:func:`~tracking.face.follow.follow_faces`); False: every
+        frame on its own.
     **detect_kwargs
-        Passed to :func:`detect` (``threshold``, ``min_size``, ``max_size``, ``scale_step``, ...).
+        Passed to :func:`detect` (``threshold``, ``min_size``, ``max_size``, ``scale_step``,
+        ``stride``, ``angles``; with ``track``, what :func:`~tracking.face.follow.follow_faces`
+        takes).
 
     Yields
     ------
     result : dict
         ``{"source": str(path), "frame": i, "video": bool, "detections": [{"box": [x, y, w, h],
-        "score": s}, ...]}`` per image (frame 0) or video frame, detections best first.
+        "score": s}, ...]}`` per image (frame 0) or video frame, detections best first (with
+        ``track``, those kept from the frame before after them, marked ``"tracked": true``).
 
     Raises
     ------
@@ -80,20 +91,26 @@ def iter_detect_files(
             continue
         if not path.is_file():
             raise FileFormatError(path, "no such video file")
-        used = 0
         with VideoReader(path) as reader:
             bar = _progress_bar(progress, reader, path, step, max_frames)
-            try:
+            index: list[int] = []
+
+            def frames():
                 for i, frame in enumerate(reader):
                     if i % step:
                         continue
-                    dets = detect(frame, model, **detect_kwargs)
-                    yield {"source": str(path), "frame": i, "video": True, "detections": [d.to_dict() for d in dets]}
-                    used += 1
+                    if max_frames is not None and len(index) >= max_frames:
+                        return
+                    index.append(i)
+                    yield frame
+
+            per_frame = (follow_faces(frames(), model, **detect_kwargs) if track
+                         else (detect(f, model, **detect_kwargs) for f in frames()))
+            try:
+                for dets in per_frame:
+                    yield {"source": str(path), "frame": index[-1], "video": True, "detections": [d.to_dict() for d in dets]}
                     if bar is not None:
                         bar.advance(bar.task_ids[0])
-                    if max_frames is not None and used >= max_frames:
-                        break
             finally:
                 if bar is not None:
                     bar.stop()
@@ -121,9 +138,11 @@ def detect_files(
     *,
     frame_step: int = 1,
     max_frames: int | None = None,
+    track: bool = True,
     **detect_kwargs,
 ) -> list[dict]:
-    """Detect faces in image files and every frame of video files (see :func:`iter_detect_files`).
+    """Detect faces in image files and every frame of video files (see :func:`iter_detect_files`,
+    whose ``track`` and ``detect_kwargs`` this takes).
 
     Returns
     -------
@@ -133,7 +152,7 @@ def detect_files(
         ``markerless detect faces --json``.
     """
     out = []
-    for r in iter_detect_files(paths, model, frame_step=frame_step, max_frames=max_frames, **detect_kwargs):
+    for r in iter_detect_files(paths, model, frame_step=frame_step, max_frames=max_frames, track=track, **detect_kwargs):
         r.pop("video")
         out.append(r)
     return out

@@ -204,8 +204,11 @@ def test_detect_files_images_and_video(tmp_path):
     assert [(o["source"].rsplit("/", 1)[-1], o["frame"]) for o in out] == [("a.png", 0), ("g.png", 0), ("v.mp4", 0), ("v.mp4", 1), ("v.mp4", 2)]
     json.dumps(out)
     for o in out:
-        s = [d["score"] for d in o["detections"]]
+        s = [d["score"] for d in o["detections"] if not d.get("tracked")]
         assert s == sorted(s, reverse=True)
+    # the same frame three times: following adds nothing to what every frame on its own gives
+    alone = detect_files([tmp_path / "v.mp4"], track=False)
+    assert alone == out[2:]
     (tmp_path / "bad.png").write_bytes(b"nope")
     with pytest.raises(FileFormatError):
         detect_files([tmp_path / "bad.png"])
