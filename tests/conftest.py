@@ -61,3 +61,30 @@ def data_real() -> Path:
 def repo_root() -> Path:
     """The repository's root folder."""
     return REPO
+
+
+@pytest.fixture(scope="session")
+def fade_face():
+    """``fade(alphas) -> list of (150, 200) float32 grey frames``: an lfw_subset training face, 60 px
+    wide at (x, y) = (100, 50), blended by each alpha into a noise texture of its own mean and
+    contrast over a smooth background (0: the face, 1: noise). For the face followers' tests."""
+    import cv2
+    import numpy as np
+
+    from tracking.face.train import lfw_training_faces
+
+    rng = np.random.default_rng(7)
+    bg = cv2.GaussianBlur(rng.random((150, 200)).astype(np.float32), (0, 0), 3) * 0.3 + 0.35
+    face = cv2.resize(lfw_training_faces()[5].astype(np.float32), (60, 60), interpolation=cv2.INTER_CUBIC)
+    noise = cv2.GaussianBlur(rng.random((60, 60)).astype(np.float32), (0, 0), 1.2)
+    noise = (noise - noise.mean()) / noise.std() * face.std() + face.mean()
+
+    def fade(alphas):
+        frames = []
+        for a in alphas:
+            img = bg.copy()
+            img[50:110, 100:160] = (1 - a) * face + a * noise
+            frames.append(img)
+        return frames
+
+    return fade

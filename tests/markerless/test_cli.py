@@ -97,6 +97,52 @@ def test_detect_faces_prints_boxes_and_json(tmp_path):
         assert any(np.allclose(d["box"], [175.6, 62.2, 114.7, 114.7], atol=15) for d in found), found
 
 
+def test_detect_faces_follows_faces_in_video_unless_no_track(tmp_path, fade_face):
+    """A face that fades into noise after two frames: followed by default (marked tracked) while
+    its best window stays within TRACK_MARGIN of the threshold; --no-track gives every frame alone."""
+    import json
+
+    import cv2
+    import numpy as np
+    from click.testing import CliRunner
+
+    from capture.video import VideoReader, VideoWriter
+    from tracking.face.detect import DEFAULT_ANGLES, box_iou, candidates
+    from tracking.face.eigenfaces import load_default
+    from tracking.face.follow import TRACK_MARGIN
+
+    video = tmp_path / "fade.mp4"
+    with VideoWriter(video, 10, (200, 150)) as vw:
+        for img in fade_face((0.0, 0.0, 0.3, 0.4, 0.45, 0.5, 0.55, 0.8)):
+            vw.write(cv2.cvtColor(np.clip(img * 255, 0, 255).astype(np.uint8), cv2.COLOR_GRAY2BGR))
+    truth = np.array([[100.0, 50.0, 60.0, 60.0]])
+    model = load_default()
+    with VideoReader(video) as reader:  # the face's best score in each decoded frame
+        best = []
+        for frame in reader:
+            b, s = candidates(frame, model, -np.inf, angles=DEFAULT_ANGLES)
+            best.append(float(s[box_iou(b, truth)[:, 0] >= 0.6].max()))
+    best = np.array(best)
+    assert best[2] < best[1] - 0.1, best  # the blend lowers the face's score
+    thr = min(best[:2]) - 0.05  # the two unblended frames reach it, the others not
+    assert np.all(best[2:] < thr), best
+
+    def found(args):
+        r = CliRunner().invoke(cli, ["detect", "faces", str(video), "--json", "--threshold", f"{thr:.6f}", *args])
+        assert r.exit_code == 0, r.output
+        out = json.loads(r.output)
+        assert [o["frame"] for o in out] == list(range(8))
+        return [[d for d in o["detections"] if box_iou(np.array([d["box"]]), truth)[0, 0] >= 0.6] for o in out]
+
+    alone, followed = found(["--no-track"]), found([])
+    assert [bool(d) for d in alone] == [True, True] + [False] * 6
+    assert not any("tracked" in d for f in alone for d in f)
+    kept = [True, True] + list(np.cumprod(best[2:] >= thr - TRACK_MARGIN).astype(bool))
+    assert [bool(d) for d in followed] == kept
+    assert 3 <= sum(kept) < 8, best  # the test follows the face some frames, and loses it
+    assert all(d[0].get("tracked") is True for d in followed[2:] if d)
+
+
 def test_detect_faces_bad_input_exits_2(tmp_path):
     bad = tmp_path / "broken.jpg"
     bad.write_bytes(b"not a jpeg")

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-import cv2
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -15,7 +14,6 @@ from capture.errors import InputError
 from tracking.face.detect import Detection, box_iou, candidates, detect, non_max_suppression
 from tracking.face.eigenfaces import load_default
 from tracking.face.follow import TRACK_MARGIN, Track, follow_faces, follow_step
-from tracking.face.train import lfw_training_faces
 
 FACE = np.array([100.0, 50.0, 60.0, 60.0])
 
@@ -89,22 +87,15 @@ def test_step_keeps_every_detection_and_only_weak_windows_near_tracks(windows, p
 
 
 @pytest.fixture(scope="module")
-def fading_face():
+def fading_face(fade_face):
     """Six 200 x 150 frames of an lfw_subset training face, 60 px wide at FACE, blended more and
     more into a noise texture, and the best score of a window on the face in each."""
-    rng = np.random.default_rng(7)
-    bg = cv2.GaussianBlur(rng.random((150, 200)).astype(np.float32), (0, 0), 3) * 0.3 + 0.35
-    face = cv2.resize(lfw_training_faces()[5].astype(np.float32), (60, 60), interpolation=cv2.INTER_CUBIC)
-    noise = cv2.GaussianBlur(rng.random((60, 60)).astype(np.float32), (0, 0), 1.2)
-    noise = (noise - noise.mean()) / noise.std() * face.std() + face.mean()
     model = load_default()
-    frames, best = [], []
-    for a in (0.0, 0.3, 0.4, 0.45, 0.5, 0.55):
-        img = bg.copy()
-        img[50:110, 100:160] = (1 - a) * face + a * noise
+    frames = fade_face((0.0, 0.3, 0.4, 0.45, 0.5, 0.55))
+    best = []
+    for img in frames:
         b, s = candidates(img, model, -np.inf, angles=(0.0,))
         on = box_iou(b, FACE[None])[:, 0] >= 0.6
-        frames.append(img)
         best.append(float(s[on].max()))
     return model, frames, np.array(best)
 
