@@ -82,6 +82,7 @@ def evaluate(dump: dict, margin: float) -> dict:
     from tracking.face.follow import follow_step
 
     thr = dump["threshold"]
+    follow, lo = margin > 0, dump["threshold"] - margin
     res = {}
     for name, group in TAKES.items():
         n = found = fps = 0
@@ -91,9 +92,7 @@ def evaluate(dump: dict, margin: float) -> dict:
             for rows in dump["takes"][seed].values():
                 tracks: list = []
                 for boxes, scores, truth in rows:
-                    lo = thr - margin if margin > 0 else thr
-                    dets, tracks = follow_step(tracks if margin > 0 else [], boxes, scores, threshold=thr,
-                                               track_threshold=lo)
+                    dets, tracks = follow_step(tracks if follow else [], boxes, scores, threshold=thr, track_threshold=lo)
                     got = np.array([d.box for d in dets]).reshape(-1, 4)
                     hit, fp = match_detections(got, truth[None], centre_tol=0.10)
                     tn += 1
