@@ -1,16 +1,20 @@
 """An eigenface model on the synthetic face takes, by the tests' measure: for trials of
-``markerless train-eigenfaces`` before one ships.
+``markerless train-eigenfaces`` and of the follower's settings before they ship.
 
-``python bench/eval_face_takes.py MODEL.npz [--takes DIR] [--dump FILE]`` renders (once, into
-``--takes``) the three sets of takes that BENCHMARKS.md reports: "validation 2" (ten 1 s takes,
-the set trials and ``TRACK_MARGIN`` are chosen on), the issue's bar (two 3 s face-mono takes and
-one 3 s face-stereo take, 360 camera frames) and the tests' short takes (90 frames). Each camera
-frame is scanned once, down to 5 score units under the model's threshold (about 1 s per 320 x 240
-frame, 17 min for the 1,020 frames); the candidates are kept in ``--dump`` and the table is
-computed from them: recall and false positives per frame of every frame on its own (``detect``,
-margin 0) and followed from frame to frame (:func:`tracking.face.follow.follow_step`) at several
-track margins. A detection finds the face as in ``tests/markerless/test_face_takes.py``: centre
-within 10 % of the truth box's width, width 0.7-1.4 times the truth's.
+``python bench/eval_face_takes.py MODEL.npz [--takes DIR] [--dump FILE] [--jobs N]`` renders (once,
+into ``--takes``) the four sets of takes that BENCHMARKS.md reports: "validation 2" (ten 1 s takes)
+and "validation 3" (twelve 3 s takes, as long as the bar's), the sets trials, ``TRACK_MARGIN``
+and the follower's frame limits are chosen on; the issue's bar (two 3 s face-mono takes and one
+3 s face-stereo take, 360 camera frames) and the tests' short takes (90 frames). Each camera
+frame is scanned once, down to 6 score units under the model's threshold (about 1 s per 320 x 240
+frame on one core: 2,640 frames, about 25 min with two processes); the candidates are kept in
+``--dump`` and the table is computed from them: recall and false positives per frame of every
+frame on its own (``detect``, margin 0) and followed from frame to frame
+(:func:`tracking.face.follow.follow_step`) at several track margins, ``max_tracked_frames`` and
+``max_missed_frames``. A detection finds the face as in ``tests/markerless/test_face_takes.py``:
+centre within 10 % of the truth box's width, width 0.7-1.4 times the truth's. ``--offsets`` adds
+rows at thresholds above or below the model's (within the scan's depth); the last line names the
+settings chosen by the rule the shipped ones were (:data:`CHOOSE_ON`, :data:`CHOOSE_MAX_FP`).
 
 Not run by ``bench/run.py`` (a model evaluation, not a timing); not part of the tests.
 """
@@ -18,6 +22,9 @@ Not run by ``bench/run.py`` (a model evaluation, not a timing); not part of the 
 from __future__ import annotations
 
 import argparse
+import itertools
+import multiprocessing as mp
+import os
 import pickle
 import sys
 from pathlib import Path
@@ -30,11 +37,19 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 TAKES = {
     "validation 2": [("face-mono", s, 1.0) for s in (6, 13, 15, 28, 37)]
     + [("face-stereo", s, 1.0) for s in (8, 14, 20, 35, 38)],
+    "validation 3": [("face-mono", s, None) for s in (301, 302, 305, 307, 310, 312)]
+    + [("face-stereo", s, None) for s in (303, 304, 306, 308, 309, 311)],
     "issue bar": [("face-mono", 201, None), ("face-mono", 202, None), ("face-stereo", 203, None)],
     "short": [("face-mono", 101, 1.0), ("face-stereo", 102, 1.0)],
 }
-DEPTH = 5.0  # score units under the threshold the candidates are kept to
-MARGINS = (0.0, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 4.5, 5.0)
+DEPTH = 6.0  # score units under the threshold the candidates are kept to
+MARGINS = (0.0, 1.0, 2.0, 2.5, 3.0, 3.5, 4.0, 4.5, 5.0, 5.5, 6.0)  # track margins (0: every frame alone)
+TRACKED = (10, 20, 30)  # max_tracked_frames
+MISSED = (0, 1, 2)  # max_missed_frames
+#: The settings are chosen on these sets: the best recall over their frames with at most this many
+#: false positives per frame, the smallest settings of equals.
+CHOOSE_ON = ("validation 2", "validation 3")
+CHOOSE_MAX_FP = 0.025
 
 
 def render(root: Path) -> None:
@@ -49,9 +64,9 @@ def render(root: Path) -> None:
                 synthesize(folder, SynthOptions(preset, seed=seed, seconds=seconds))
 
 
-def scan(model_path: Path, root: Path) -> dict:
-    """``{"threshold": t, "takes": {seed: {camera: [(boxes (N, 4), scores (N,), truth box (4,)), ...]}}}``:
-    each frame's candidate windows down to ``threshold - DEPTH``."""
+def _scan_take(args) -> tuple[int, dict]:
+    """One take's ``(seed, {camera: [(boxes, scores, truth box), ...]})`` (a worker of :func:`scan`)."""
+    model_path, folder, seed = args
     from capture.frames import iter_frames
     from capture.take import Take
     from markerless.face_truth import truth_face_boxes
@@ -59,25 +74,35 @@ def scan(model_path: Path, root: Path) -> dict:
     from tracking.face.modelfile import load_model
 
     model = load_model(model_path)
-    thr = model.threshold
-    out = {"threshold": thr, "takes": {}}
-    for group in TAKES.values():
-        for preset, seed, _ in group:
-            folder = root / f"{preset}-{seed}"
-            truth = truth_face_boxes(folder)
-            rows: dict = {}
-            for i, frames in iter_frames(Take.open(folder)):
-                for cam, img in frames.items():
-                    b, s = candidates(img, model, thr - DEPTH, angles=DEFAULT_ANGLES, stride=1)
-                    rows.setdefault(cam, []).append((b, s, truth[cam][i]))
-            out["takes"][seed] = rows
-            print(f"scanned {folder.name}", file=sys.stderr, flush=True)
-    return out
+    truth = truth_face_boxes(folder)
+    rows: dict = {}
+    for i, frames in iter_frames(Take.open(folder)):
+        for cam, img in frames.items():
+            b, s = candidates(img, model, model.threshold - DEPTH, angles=DEFAULT_ANGLES, stride=1)
+            rows.setdefault(cam, []).append((b, s, truth[cam][i]))
+    print(f"scanned {folder.name}", file=sys.stderr, flush=True)
+    return seed, rows
 
 
-def evaluate(dump: dict, margin: float) -> dict:
+def scan(model_path: Path, root: Path, jobs: int = 1) -> dict:
+    """``{"threshold": t, "takes": {seed: {camera: [(boxes (N, 4), scores (N,), truth box (4,)), ...]}}}``:
+    each frame's candidate windows down to ``threshold - DEPTH``, ``jobs`` takes at a time."""
+    from tracking.face.modelfile import load_model
+
+    work = [(model_path, root / f"{preset}-{seed}", seed) for group in TAKES.values() for preset, seed, _ in group]
+    work.sort(key=lambda w: -sum(f.stat().st_size for f in (w[1] / "videos").glob("*")))  # the longest first
+    if jobs > 1:
+        os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core per take
+        with mp.get_context("spawn").Pool(jobs) as pool:
+            done = dict(pool.imap_unordered(_scan_take, work))
+    else:
+        done = dict(map(_scan_take, work))
+    return {"threshold": load_model(model_path).threshold, "takes": done}
+
+
+def evaluate(dump: dict, margin: float, max_tracked: int = 10, max_missed: int = 0) -> dict:
     """Per set: (frames, found, false positives, {seed: recall}) at one track margin (0: every
-    frame on its own)."""
+    frame on its own) and the follower's frame limits."""
     from tracking.face.detect import match_detections
     from tracking.face.follow import follow_step
 
@@ -92,7 +117,8 @@ def evaluate(dump: dict, margin: float) -> dict:
             for rows in dump["takes"][seed].values():
                 tracks: list = []
                 for boxes, scores, truth in rows:
-                    dets, tracks = follow_step(tracks if follow else [], boxes, scores, threshold=thr, track_threshold=lo)
+                    dets, tracks = follow_step(tracks if follow else [], boxes, scores, threshold=thr, track_threshold=lo,
+                                               max_tracked_frames=max_tracked, max_missed_frames=max_missed)
                     got = np.array([d.box for d in dets]).reshape(-1, 4)
                     hit, fp = match_detections(got, truth[None], centre_tol=0.10)
                     tn += 1
@@ -105,28 +131,65 @@ def evaluate(dump: dict, margin: float) -> dict:
     return res
 
 
+_DUMP: dict = {}
+
+
+def _init_rows(dump: dict) -> None:
+    _DUMP.update(dump)
+
+
+def _row(settings) -> dict:
+    """:func:`evaluate` of the dump :func:`_init_rows` set, at (threshold offset, margin, max tracked, max missed)."""
+    off, m, tracked, missed = settings
+    return evaluate(dict(_DUMP, threshold=_DUMP["threshold"] + off), m, tracked, missed)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("model", type=Path, help="an eigenface model (.npz), e.g. tracking/face/data/eigenfaces_default.npz")
     ap.add_argument("--takes", type=Path, default=Path("out/face-takes"), help="where the takes are rendered (kept)")
     ap.add_argument("--dump", type=Path, help="keep the scanned candidates here; read them back if the file exists")
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="takes scanned at once (default: one per core)")
+    ap.add_argument("--offsets", default="0", help="comma-separated offsets added to the model's threshold, score units "
+                    "(e.g. -1.25,-1,0,0.5: each is a row set of the table)")
     args = ap.parse_args(argv)
     if args.dump is not None and args.dump.exists():
         dump = pickle.loads(args.dump.read_bytes())
     else:
         render(args.takes)
-        dump = scan(args.model, args.takes)
+        dump = scan(args.model, args.takes, max(int(args.jobs), 1))
         if args.dump is not None:
             args.dump.parent.mkdir(parents=True, exist_ok=True)
             args.dump.write_bytes(pickle.dumps(dump))
+    offsets = [float(v) for v in args.offsets.split(",")]
     print(f"{args.model}: threshold {dump['threshold']:.3f}\n")
-    print("| margin | " + " | ".join(f"{k} recall | false pos/frame" for k in TAKES) + " | per take |")
-    print("|---" * (2 * len(TAKES) + 2) + "|")
-    for m in MARGINS:
-        res = evaluate(dump, m)
+    print("| threshold offset | margin | max tracked | max missed | "
+          + " | ".join(f"{k} recall | false pos/frame" for k in TAKES) + " | bar per take |")
+    print("|---" * (2 * len(TAKES) + 5) + "|")
+    grid = [(off, m, tracked, missed) for off, m, tracked, missed in itertools.product(offsets, MARGINS, TRACKED, MISSED)
+            if not (m == 0 and (tracked, missed) != (TRACKED[0], MISSED[0])) and off - m >= -DEPTH - 1e-9]
+    # (every frame alone has no follower settings; rows below the scan's depth are left out)
+    if args.jobs > 1 and len(grid) > 1:
+        with mp.get_context("spawn").Pool(args.jobs, initializer=_init_rows, initargs=(dump,)) as pool:
+            results = pool.map(_row, grid)
+    else:
+        _init_rows(dump)
+        results = list(map(_row, grid))
+    rows = []
+    for (off, m, tracked, missed), res in zip(grid, results):
         cells = [f"{f / n:.3f} | {p / n:.3f}" for n, f, p, _ in res.values()]
-        per = " ".join(f"{s}:{r:.3f}" for _, _, _, d in list(res.values())[:2] for s, r in d.items())
-        print(f"| {m:g}{' (detect)' if m == 0 else ''} | " + " | ".join(cells) + f" | {per} |")
+        per = " ".join(f"{s}:{r:.3f}" for s, r in res["issue bar"][3].items())
+        label = f"{off:+g} | {m:g} (detect) | - | -" if m == 0 else f"{off:+g} | {m:g} | {tracked} | {missed}"
+        print(f"| {label} | " + " | ".join(cells) + f" | {per} |", flush=True)
+        n = sum(res[k][0] for k in CHOOSE_ON)
+        if m > 0:
+            rows.append((sum(res[k][1] for k in CHOOSE_ON) / n, sum(res[k][2] for k in CHOOSE_ON) / n, off, m, tracked, missed))
+    ok = [r for r in rows if r[1] <= CHOOSE_MAX_FP]
+    if ok:
+        best = max(ok, key=lambda r: (r[0], -r[2], -r[3], -r[4], -r[5]))
+        print(f"\nchosen on {' + '.join(CHOOSE_ON)} (best recall with <= {CHOOSE_MAX_FP} false positives per frame, "
+              f"smallest settings of equals): threshold offset {best[2]:+g}, margin {best[3]:g}, max tracked {best[4]}, "
+              f"max missed {best[5]} (recall {best[0]:.4f}, {best[1]:.4f} false positives per frame)")
     return 0
 
 

@@ -184,7 +184,9 @@ def detect() -> None:
 @click.option("--min-size", type=click.FloatRange(min=1.0), default=40.0, show_default=True,
               help="Smallest face box width searched, pixels.")
 @click.option("--max-size", type=click.FloatRange(min=1.0), help="Largest face box width searched, pixels.")
-@click.option("--threshold", type=float, help="Score threshold (default: the model's calibrated one).")
+@click.option("--threshold", type=float,
+              help="Score threshold (default: the model's, calibrated on face-free images plus a margin for "
+                   "faces followed in video).")
 @click.option("--every", "frame_step", type=click.IntRange(min=1), default=1, show_default=True,
               help="Videos: use every N-th frame.")
 @click.option("--max-frames", type=click.IntRange(min=1), help="Videos: stop after this many frames each.")
@@ -193,8 +195,9 @@ def detect() -> None:
                    "640 x 480 frames, a few faces fewer.")
 @click.option("--no-track", is_flag=True,
               help="Videos: every frame on its own. By default a face found in two frames is kept in the next "
-                   "ones (up to 10 in a row) while a window near it scores a little below the threshold "
-                   "(tracking.face.follow.TRACK_MARGIN); such detections are marked tracked.")
+                   "ones (up to 20 frames after it last reached the threshold, and through a frame where it is "
+                   "not seen) while a window near it scores above a lower threshold "
+                   "(tracking.face.follow.TRACK_MARGIN under it); such detections are marked tracked.")
 def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, frame_step, max_frames, coarse,
                  no_track) -> None:
     """Find faces in images or videos with the eigenface detector.
@@ -202,10 +205,10 @@ def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, fr
     Every window of a scale pyramid is scored by its distance from and in the face space (one
     correlation per eigenface, no loop over windows), overlapping boxes are suppressed and the
     rest are kept when they reach the model's threshold (calibrated on face-free images when the
-    model was built). Boxes are x, y, width, height in pixels; a score is higher for more
-    face-like windows. SOURCES are image files or videos (every frame, or every N-th); in a
-    video a face is followed from frame to frame through frames where it scores a little low
-    (turned away, in shadow) unless --no-track.
+    model was built, plus a margin: a face is only started where it is clear). Boxes are x, y,
+    width, height in pixels; a score is higher for more face-like windows. SOURCES are image
+    files or videos (every frame, or every N-th); in a video a face is followed from frame to
+    frame through frames where it scores low (turned away, in shadow) unless --no-track.
     """
     from tracking.face.detect_files import iter_detect_files
     from tracking.face.eigenfaces import EigenfaceModel, load_default

@@ -656,7 +656,8 @@ def detect(
     model : EigenfaceModel, optional
         Default :func:`~tracking.face.eigenfaces.load_default`.
     threshold : float, optional
-        Score threshold; default the model's calibrated one.
+        Score threshold; default the model's (calibrated on face-free images when it was built, plus
+        :data:`tracking.face.train.THRESHOLD_MARGIN` for the shipped one).
     min_size, max_size : float, pixels
         Smallest and largest face box width searched (default largest: the image's shorter side).
     scale_step : float > 1

@@ -6,7 +6,11 @@ few frames scores below the detection threshold but still well above the face-fr
 it. A face is only ever *started* at the full threshold, so the false positives of face-free
 frames are those of :func:`~tracking.face.detect.detect`; a false positive can be kept longer,
 for at most ``max_tracked_frames`` frames after the last frame that detected it outright
-(:func:`follow_step`).
+(:func:`follow_step`). A face not seen at all in a frame (no window near it reaches the track
+threshold, or the best one overlaps another detection) is not forgotten at once: it is looked for
+again, near where it was last seen, for ``max_missed_frames`` more frames (a head turning away
+dips under the track threshold for a frame or two on its way; a window beside it that reaches the
+detection threshold for a frame does not end it).
 
 Every frame is still scanned whole (the score maps cost the same at either threshold), so a
 face entering the picture is found as in :func:`~tracking.face.detect.detect`.
@@ -16,22 +20,33 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import numpy as np
 
 from capture.errors import InputError
 from tracking.face.detect import DEFAULT_ANGLES, Detection, box_iou, candidates, non_max_suppression
 from tracking.face.eigenfaces import EigenfaceModel, as_grey, load_default
 
-__all__ = ["TRACK_MARGIN", "Track", "follow_faces", "follow_step"]
+__all__ = ["TRACK_MARGIN", "MAX_MISSED_FRAMES", "MAX_TRACKED_FRAMES", "Track", "follow_faces", "follow_step"]
 
-#: How far below the model's detection threshold a face found in the previous frame is kept, in
-#: score units. Chosen on the ten 1 s "validation 2" takes of BENCHMARKS.md (not the issue's bar
-#: takes, nor the tests' short takes): of the margins 1.0, 1.5, ..., 5.0, the one with the best
-#: recall there while the false positives stay under 0.025 per frame, the smallest of equals
-#: (with the session 10 model: recall 0.911 on every frame alone, 0.984 followed, false
-#: positives 0.013 -> 0.016 per frame; 3.5 and more add 2 frames and double the false positives).
-TRACK_MARGIN = 2.5
+#: How far below the model's detection threshold a face found in the previous frames is kept, in
+#: score units. Chosen with :data:`MAX_TRACKED_FRAMES`, :data:`MAX_MISSED_FRAMES` and the
+#: shipped threshold's margin (:data:`tracking.face.train.THRESHOLD_MARGIN`) on the synthetic
+#: "validation 2" and "validation 3" face takes of BENCHMARKS.md (2,070 camera frames; not the
+#: issue's bar takes nor the tests' short takes): of margins 1.0-6.0, 10-30 frames kept, 0-2
+#: frames missed and threshold margins 0-2, the settings with the best recall there while the
+#: false positives stay under 0.025 per frame, the smallest of equals (session 13: recall 0.989,
+#: 0.005 false positives per frame; every frame alone at that threshold 0.910 / 0.005). A face is
+#: started only at the threshold, then followed down to this far below it.
+TRACK_MARGIN = 5.5
+
+#: A face is kept below the detection threshold for at most this many frames after the last one
+#: in which it reached it (two thirds of a second at 30 frames/s; chosen with :data:`TRACK_MARGIN`).
+MAX_TRACKED_FRAMES = 20
+
+#: A face not seen in a frame is looked for again in this many more frames (see
+#: :func:`follow_step`; chosen with :data:`TRACK_MARGIN`).
+MAX_MISSED_FRAMES = 1
 
 
 def _near(boxes: np.ndarray, box: np.ndarray, centre_tol: float, size_tol: float) -> np.ndarray:
@@ -55,11 +70,15 @@ class Track:
     hits : int
         Frames in which it reached the detection threshold (a face is only kept below it once
         it has done so in ``min_hits`` frames).
+    missed : int
+        Frames in a row in which it was not seen at all (0: it gave a detection in this frame;
+        ``box`` is then where it was last seen).
     """
 
     box: tuple[float, float, float, float]
     age: int = 0
     hits: int = 1
+    missed: int = 0
 
 
 def follow_step(
@@ -69,7 +88,8 @@ def follow_step(
     *,
     threshold: float,
     track_threshold: float,
-    max_tracked_frames: int = 10,
+    max_tracked_frames: int = MAX_TRACKED_FRAMES,
+    max_missed_frames: int = MAX_MISSED_FRAMES,
     min_hits: int = 2,
     centre_tol: float = 0.25,
     size_tol: float = 1.25,
@@ -87,7 +107,11 @@ def follow_step(
     scores : (N,) float64
     threshold, track_threshold : float, score units
     max_tracked_frames : int
-        A face is kept below ``threshold`` for at most this many frames in a row.
+        A face is kept below ``threshold`` for at most this many frames after the last one in
+        which it reached it (frames in which it was not seen count too).
+    max_missed_frames : int
+        A face not seen in a frame is looked for again in at most this many frames in a row
+        (0: a face not seen is gone).
     min_hits : int
         ... and only once it has reached ``threshold`` in this many frames (a face stays in
         view, a false positive of one frame is gone in the next: with 1, such a false positive
@@ -104,10 +128,14 @@ def follow_step(
         Those reaching ``threshold`` after non-maximum suppression, best first (what
         :func:`~tracking.face.detect.detect` gives), then for each previous face that none of
         them is near, the best window near it that reaches ``track_threshold`` and overlaps
-        none of them (``tracked`` True), unless the face has been kept that way
-        ``max_tracked_frames`` times in a row or has reached ``threshold`` in fewer than
+        none of them (``tracked`` True), unless the face has been kept below the threshold
+        ``max_tracked_frames`` times since it last reached it or has reached it in fewer than
         ``min_hits`` frames.
-    tracks : list of Track, the faces of this frame (one per detection), for the next
+    tracks : list of Track
+        The faces of this frame, one per detection (in their order), then the previous faces
+        not seen in this frame that are looked for again in the next (``missed`` >= 1, their
+        last box, no detection): those with fewer than ``max_missed_frames`` misses in a row
+        and no detection near their box.
     """
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
     scores = np.asarray(scores, dtype=np.float64).reshape(-1)
@@ -120,7 +148,7 @@ def follow_step(
         hits = max((t.hits for b, t in prev if _near(boxes[k][None], b, centre_tol, size_tol)[0]), default=0) + 1
         box = tuple(float(v) for v in boxes[k])
         out.append((Detection(box, float(scores[k])), Track(box, 0, hits)))
-    kept = []
+    kept, unseen = [], []
     for b, t in prev:
         if t.age >= max_tracked_frames or t.hits < min_hits or _near(found_boxes, b, centre_tol, size_tol).any():
             continue
@@ -128,14 +156,20 @@ def follow_step(
         if m.any():
             j = np.flatnonzero(m)[np.argmax(scores[m])]
             box = tuple(float(v) for v in boxes[j])
-            kept.append((Detection(box, float(scores[j]), tracked=True), Track(box, t.age + 1, t.hits)))
+            kept.append((Detection(box, float(scores[j]), tracked=True), Track(box, t.age + 1, t.hits), t))
+        else:
+            unseen.append(t)
     if kept:  # two kept faces may have drifted onto one window
-        kb = np.array([d.box for d, _ in kept])
-        kept = [kept[i] for i in non_max_suppression(kb, np.array([d.score for d, _ in kept]), iou=nms_iou)]
-        if len(found_boxes):  # and none may cover a detection
-            kept = [(d, t) for d, t in kept if not _overlaps(np.array(d.box), found_boxes, nms_iou)]
-    out += kept
-    return [d for d, _ in out], [t for _, t in out]
+        kb = np.array([d.box for d, _, _ in kept])
+        kept = [kept[i] for i in non_max_suppression(kb, np.array([d.score for d, _, _ in kept]), iou=nms_iou)]
+        if len(found_boxes):  # and none may cover a detection: that face is not seen in this frame
+            unseen += [t for d, _, t in kept if _overlaps(np.array(d.box), found_boxes, nms_iou)]
+            kept = [k for k in kept if not _overlaps(np.array(k[0].box), found_boxes, nms_iou)]
+    out += [(d, t) for d, t, _ in kept]
+    seen = np.array([d.box for d, _ in out]).reshape(-1, 4)
+    later = [replace(t, age=t.age + 1, missed=t.missed + 1) for t in unseen
+             if t.missed < max_missed_frames and not _near(seen, np.asarray(t.box, dtype=np.float64), centre_tol, size_tol).any()]
+    return [d for d, _ in out], [t for _, t in out] + later
 
 
 def _overlaps(box: np.ndarray, boxes: np.ndarray, iou: float) -> bool:
@@ -148,7 +182,8 @@ def follow_faces(
     *,
     threshold: float | None = None,
     track_threshold: float | None = None,
-    max_tracked_frames: int = 10,
+    max_tracked_frames: int = MAX_TRACKED_FRAMES,
+    max_missed_frames: int = MAX_MISSED_FRAMES,
     min_hits: int = 2,
     centre_tol: float = 0.25,
     size_tol: float = 1.25,
@@ -167,12 +202,12 @@ def follow_faces(
     model : EigenfaceModel, optional
         Default :func:`~tracking.face.eigenfaces.load_default`.
     threshold : float, optional
-        Detection threshold; default the model's calibrated one.
+        Detection threshold; default the model's (:attr:`~tracking.face.eigenfaces.EigenfaceModel.threshold`).
     track_threshold : float, optional
         Threshold for a face near one of the previous frame; default ``threshold -``
         :data:`TRACK_MARGIN`. Equal to ``threshold``: every frame on its own, as
         :func:`~tracking.face.detect.detect` gives it.
-    max_tracked_frames, min_hits, centre_tol, size_tol
+    max_tracked_frames, max_missed_frames, min_hits, centre_tol, size_tol
         See :func:`follow_step`.
     min_size, max_size, scale_step, nms_iou, stride, angles
         As :func:`~tracking.face.detect.detect`.
@@ -194,9 +229,9 @@ def follow_faces(
     lo = thr - TRACK_MARGIN if track_threshold is None else float(track_threshold)
     if not (math.isfinite(lo) and lo <= thr):
         raise InputError(f"track_threshold: expected a finite score at most the threshold {thr:.3f}, got {lo}")
-    if int(max_tracked_frames) < 0 or int(min_hits) < 1:
-        raise InputError(f"max_tracked_frames, min_hits: expected 0 or more and 1 or more, got {max_tracked_frames}, "
-                         f"{min_hits}")
+    if int(max_tracked_frames) < 0 or int(max_missed_frames) < 0 or int(min_hits) < 1:
+        raise InputError(f"max_tracked_frames, max_missed_frames, min_hits: expected 0 or more, 0 or more and 1 or "
+                         f"more, got {max_tracked_frames}, {max_missed_frames}, {min_hits}")
     if not (centre_tol > 0 and size_tol >= 1):
         raise InputError(f"centre_tol, size_tol: expected > 0 and >= 1, got {centre_tol}, {size_tol}")
     if stride is None:
@@ -207,6 +242,7 @@ def follow_faces(
         live = any(t.age < max_tracked_frames and t.hits >= min_hits for t in tracks)
         boxes, scores = candidates(as_grey(frame, name="frame"), model, lo if live else thr, **scan)
         dets, tracks = follow_step(tracks, boxes, scores, threshold=thr, track_threshold=lo,
-                                   max_tracked_frames=int(max_tracked_frames), min_hits=int(min_hits), centre_tol=centre_tol,
+                                   max_tracked_frames=int(max_tracked_frames), max_missed_frames=int(max_missed_frames),
+                                   min_hits=int(min_hits), centre_tol=centre_tol,
                                    size_tol=size_tol, nms_iou=nms_iou)
         yield dets

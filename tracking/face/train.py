@@ -56,6 +56,7 @@ from tracking.face.eigenfaces import DEFAULT_MODEL_PATH, EigenfaceModel, Feature
 
 __all__ = [
     "PATCH_SHAPE",
+    "THRESHOLD_MARGIN",
     "CROP_LANDMARKS",
     "FACE_MASK_CENTRE",
     "FACE_MASK_AXES",
@@ -103,6 +104,13 @@ DETECT_SETTINGS = {"min_size": 40.0, "scale_step": 1.15, "angles": DEFAULT_ANGLE
 #: otherwise): centre within 25 % of the face width, width 0.7-1.4 times the face's
 #: (:func:`tracking.face.detect.match_detections`).
 MATCH = {"centre_tol": 0.25, "size_range": (0.7, 1.4)}
+#: Score units :func:`train_default` adds to the threshold :func:`calibrate_threshold` gives (at
+#: 0.05 false positives per 320 x 240 frame of its calibration images). Chosen with the follower
+#: (:data:`tracking.face.follow.TRACK_MARGIN`) on the synthetic "validation 2" and "validation 3"
+#: face takes (BENCHMARKS.md, session 13): the calibrated threshold gave 0.10 false positives per
+#: frame there (posters whose two dark patches stay face-like for a whole take); 1.25 over it,
+#: 0.005, and followed in video the recall is kept (0.989).
+THRESHOLD_MARGIN = 1.25
 
 
 # ----------------------------------------------------------------------------------------------
@@ -644,7 +652,7 @@ def train_default(
     rounds: int = 5,
     false_positives_per_frame: float = 0.05,
     frame_pixels: int = 320 * 240,
-    margin: float = 0.0,
+    margin: float = THRESHOLD_MARGIN,
     prefilter: bool = True,
     prefilter_components: int = 16,
     prefilter_cross_components: int = 8,
@@ -691,7 +699,7 @@ def train_default(
     rounds : int
         Bootstrapping rounds of :func:`fit_weights`.
     false_positives_per_frame, frame_pixels, margin
-        See :func:`calibrate_threshold`.
+        See :func:`calibrate_threshold` (the margin: default :data:`THRESHOLD_MARGIN`).
     prefilter : bool
         Give the model a detection prefilter (:func:`fit_prefilter`, after the threshold), with
         ``prefilter_components`` eigenfaces, ``prefilter_cross_components`` and
@@ -755,6 +763,8 @@ def train_default(
         "learned_weights": weight_notes,
         "verifier": verifier_notes,
         "threshold": round(float(thr), 5),
+        "calibrated_threshold": round(float(thr - margin), 5),
+        "threshold_margin": float(margin),
         "calibration": notes,
         "training_recall_at_threshold": round(float(np.mean(train_scores >= thr)), 4),
         "lfw_training_recall_at_threshold": round(float(np.mean(model.score(lfw) >= thr)), 4),
@@ -764,7 +774,9 @@ def train_default(
     model = model.with_threshold(thr)
     summary["lfw_evaluation"] = evaluate_lfw(model)
     if prefilter:
-        model, summary["prefilter"] = fit_prefilter(model, faces, negs[0::2] + list(mining_images),
+        # the prefilter passes the faces the calibrated threshold accepts, not only those over the
+        # margin: in video, faces are followed below the threshold (tracking.face.follow)
+        model, summary["prefilter"] = fit_prefilter(model.with_threshold(thr - margin), faces, negs[0::2] + list(mining_images),
                                                     n_components=prefilter_components,
                                                     cross_components=prefilter_cross_components,
                                                     pass_rate=prefilter_pass_rate, seed=seed)

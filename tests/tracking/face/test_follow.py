@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from capture.errors import InputError
 from tracking.face.detect import Detection, box_iou, candidates, detect, non_max_suppression
 from tracking.face.eigenfaces import load_default
-from tracking.face.follow import TRACK_MARGIN, Track, follow_faces, follow_step
+from tracking.face.follow import MAX_MISSED_FRAMES, TRACK_MARGIN, Track, follow_faces, follow_step
 
 FACE = np.array([100.0, 50.0, 60.0, 60.0])
 
@@ -54,9 +54,35 @@ def test_a_detection_at_the_threshold_continues_the_face():
     # two previous faces drifting onto one window give one detection
     dets, _ = step([Track(tuple(FACE), 0, 2), Track(tuple(FACE + [4, 0, 0, 0]), 1, 2)], [FACE + [2, 0, 0, 0]], [-1.0])
     assert len(dets) == 1 and dets[0].tracked
-    # a kept window may not overlap a detection
-    assert step([Track(tuple(FACE), 0, 2)], [FACE + [2, 0, 0, 0], FACE + [14, 0, 0, 0]], [-1.0, 1.0])[0] == [
-        Detection(tuple(FACE + [14, 0, 0, 0]), 1.0)]
+    # a kept window may not overlap a detection: the face is then not seen in this frame
+    dets, tracks = step([Track(tuple(FACE), 0, 2)], [FACE + [2, 0, 0, 0], FACE + [16, 0, 0, 0]], [-1.0, 1.0])
+    assert dets == [Detection(tuple(FACE + [16, 0, 0, 0]), 1.0)]
+    assert tracks == [Track(tuple(FACE + [16, 0, 0, 0]), 0, 1), Track(tuple(FACE), 1, 2, 1)]
+
+
+def test_a_face_not_seen_is_looked_for_again_for_max_missed_frames():
+    t = Track(tuple(FACE), 0, 3)
+    # not seen: no detection, but looked for again at its last box
+    dets, tracks = step([t], [FACE + [30, 0, 0, 0]], [-1.0], max_missed_frames=2)
+    assert dets == [] and tracks == [Track(tuple(FACE), 1, 3, 1)]
+    # found again near it the frame after: a tracked detection, misses reset
+    dets, again = step(tracks, [FACE + [3, 0, 0, 0]], [-1.5], max_missed_frames=2)
+    assert [(d.box, d.tracked) for d in dets] == [(tuple(FACE + [3, 0, 0, 0]), True)]
+    assert again == [Track(tuple(FACE + [3, 0, 0, 0]), 2, 3, 0)]
+    # or at the threshold: it continues the face's hits
+    assert step(tracks, [FACE + [3, 0, 0, 0]], [0.5])[1] == [Track(tuple(FACE + [3, 0, 0, 0]), 0, 4)]
+    # at most max_missed_frames in a row
+    lost = step(step([t], [], [], max_missed_frames=2)[1], [], [], max_missed_frames=2)[1]
+    assert lost == [Track(tuple(FACE), 2, 3, 2)]
+    assert step(lost, [], [], max_missed_frames=2)[1] == []
+    assert step([t], [], [], max_missed_frames=0)[1] == []
+    assert step([t], [], [])[1] == [Track(tuple(FACE), 1, 3, 1)][:MAX_MISSED_FRAMES]
+    # the frames missed count towards max_tracked_frames
+    assert step([Track(tuple(FACE), 2, 3, 1)], [FACE], [-1.0], max_tracked_frames=3)[1][0].age == 3
+    assert step([Track(tuple(FACE), 3, 3, 1)], [FACE], [-1.0], max_tracked_frames=3) == ([], [])
+    # two faces drifting onto one window give one track (the other is not looked for again)
+    assert step([t, Track(tuple(FACE + [8, 0, 0, 0]), 0, 2)], [FACE + [8, 0, 0, 0]], [-1.0])[1] == [
+        Track(tuple(FACE + [8, 0, 0, 0]), 1, 3)]
 
 
 @settings(max_examples=60, deadline=None)
@@ -71,8 +97,14 @@ def test_step_keeps_every_detection_and_only_weak_windows_near_tracks(windows, p
     strong = np.flatnonzero(scores >= 0.0)
     expect = strong[non_max_suppression(boxes[strong], scores[strong], iou=0.3)]
     assert [d.box for d in dets if not d.tracked] == [tuple(boxes[k]) for k in expect]
-    assert len(new_tracks) == len(dets)
-    for d, t in zip(dets, new_tracks):
+    # one track per detection, then faces not seen, looked for again at their last box
+    seen, unseen = new_tracks[: len(dets)], new_tracks[len(dets) :]
+    assert len(seen) == len(dets)
+    for t in unseen:
+        assert 1 <= t.missed <= MAX_MISSED_FRAMES
+        assert any((p.box, p.age + 1, p.hits, p.missed + 1) == (t.box, t.age, t.hits, t.missed) for p in tracks)
+        assert not any(d.box == t.box for d in dets)
+    for d, t in zip(dets, seen):
         assert t.box == d.box
         if not d.tracked:
             assert t.age == 0 and t.hits >= 1
