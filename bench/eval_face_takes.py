@@ -6,7 +6,7 @@ into ``--takes``) the four sets of takes that BENCHMARKS.md reports: "validation
 and "validation 3" (twelve 3 s takes, as long as the bar's), the sets trials, ``TRACK_MARGIN``
 and the follower's frame limits are chosen on; the issue's bar (two 3 s face-mono takes and one
 3 s face-stereo take, 360 camera frames) and the tests' short takes (90 frames). Each camera
-frame is scanned once, down to 6 score units under the model's threshold (about 1 s per 320 x 240
+frame is scanned once, down to 7 score units under the model's threshold (about 1 s per 320 x 240
 frame on one core: 2,640 frames, about 25 min with two processes); the candidates are kept in
 ``--dump`` and the table is computed from them: recall and false positives per frame of every
 frame on its own (``detect``, margin 0) and followed from frame to frame
@@ -42,8 +42,8 @@ TAKES = {
     "issue bar": [("face-mono", 201, None), ("face-mono", 202, None), ("face-stereo", 203, None)],
     "short": [("face-mono", 101, 1.0), ("face-stereo", 102, 1.0)],
 }
-DEPTH = 6.0  # score units under the threshold the candidates are kept to
-MARGINS = (0.0, 1.0, 2.0, 2.5, 3.0, 3.5, 4.0, 4.5, 5.0, 5.5, 6.0)  # track margins (0: every frame alone)
+DEPTH = 7.0  # score units under the threshold the candidates are kept to
+MARGINS = (0.0, 1.0, 2.0, 3.0, 4.0, 4.5, 5.0, 5.5, 6.0, 6.5, 7.0)  # track margins (0: every frame alone)
 TRACKED = (10, 20, 30)  # max_tracked_frames
 MISSED = (0, 1, 2)  # max_missed_frames
 #: The settings are chosen on these sets: the best recall over their frames with at most this many

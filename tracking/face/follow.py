@@ -33,12 +33,13 @@ __all__ = ["TRACK_MARGIN", "MAX_MISSED_FRAMES", "MAX_TRACKED_FRAMES", "Track", "
 #: score units. Chosen with :data:`MAX_TRACKED_FRAMES`, :data:`MAX_MISSED_FRAMES` and the
 #: shipped threshold's margin (:data:`tracking.face.train.THRESHOLD_MARGIN`) on the synthetic
 #: "validation 2" and "validation 3" face takes of BENCHMARKS.md (2,070 camera frames; not the
-#: issue's bar takes nor the tests' short takes): of margins 1.0-6.0, 10-30 frames kept, 0-2
-#: frames missed and threshold margins 0-2, the settings with the best recall there while the
-#: false positives stay under 0.025 per frame, the smallest of equals (session 13: recall 0.989,
-#: 0.005 false positives per frame; every frame alone at that threshold 0.910 / 0.005). A face is
-#: started only at the threshold, then followed down to this far below it.
-TRACK_MARGIN = 5.5
+#: issue's bar takes nor the tests' short takes): of margins 1.0-6.0 (6: as deep as the scan
+#: went), 10-30 frames kept, 0-2 frames missed and threshold margins 0-2, the settings with the
+#: best recall there while the false positives stay under 0.025 per frame, the smallest of equals
+#: (session 13: recall 0.990, 0.003 false positives per frame; every frame alone at that
+#: threshold 0.886 / 0.003; recall is flat from margin 4.5 on). A face is started only at the
+#: threshold, then followed down to this far below it.
+TRACK_MARGIN = 6.0
 
 #: A face is kept below the detection threshold for at most this many frames after the last one
 #: in which it reached it (two thirds of a second at 30 frames/s; chosen with :data:`TRACK_MARGIN`).
@@ -71,8 +72,8 @@ class Track:
         Frames in which it reached the detection threshold (a face is only kept below it once
         it has done so in ``min_hits`` frames).
     missed : int
-        Frames in a row in which it was not seen at all (0: it gave a detection in this frame;
-        ``box`` is then where it was last seen).
+        Frames in a row in which it was not seen at all (0: it gave a detection in this frame);
+        from 1 on, ``box`` is where it was last seen.
     """
 
     box: tuple[float, float, float, float]

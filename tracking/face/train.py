@@ -108,9 +108,10 @@ MATCH = {"centre_tol": 0.25, "size_range": (0.7, 1.4)}
 #: 0.05 false positives per 320 x 240 frame of its calibration images). Chosen with the follower
 #: (:data:`tracking.face.follow.TRACK_MARGIN`) on the synthetic "validation 2" and "validation 3"
 #: face takes (BENCHMARKS.md, session 13): the calibrated threshold gave 0.10 false positives per
-#: frame there (posters whose two dark patches stay face-like for a whole take); 1.25 over it,
-#: 0.005, and followed in video the recall is kept (0.989).
-THRESHOLD_MARGIN = 1.25
+#: frame there (posters whose two dark patches stay face-like for a whole take); 1.75 over it,
+#: 0.003 (every frame alone: recall 0.944 -> 0.886), and followed in video the recall is kept
+#: (0.990).
+THRESHOLD_MARGIN = 1.75
 
 
 # ----------------------------------------------------------------------------------------------

@@ -100,21 +100,23 @@ def test_step_keeps_every_detection_and_only_weak_windows_near_tracks(windows, p
     # one track per detection, then faces not seen, looked for again at their last box
     seen, unseen = new_tracks[: len(dets)], new_tracks[len(dets) :]
     assert len(seen) == len(dets)
+
+    def near(box, ref):  # centre within a quarter of ref's width, width within 1.25x
+        c, cr = np.array(box[:2]) + np.array(box[2:]) / 2, np.array(ref[:2]) + np.array(ref[2:]) / 2
+        return np.hypot(*(c - cr)) / ref[2] <= 0.25 and 1 / 1.25 <= box[2] / ref[2] <= 1.25
+
     for t in unseen:
         assert 1 <= t.missed <= MAX_MISSED_FRAMES
         assert any((p.box, p.age + 1, p.hits, p.missed + 1) == (t.box, t.age, t.hits, t.missed) for p in tracks)
-        assert not any(d.box == t.box for d in dets)
+        assert not any(near(d.box, t.box) for d in dets)
     for d, t in zip(dets, seen):
         assert t.box == d.box
         if not d.tracked:
             assert t.age == 0 and t.hits >= 1
             continue
         assert d.score >= -2.0
-        c = np.array(d.box[:2]) + np.array(d.box[2:]) / 2
-        near = [p for p in tracks if p.age < 30 and p.hits >= 2
-                and np.hypot(*(c - np.array(p.box[:2]) - np.array(p.box[2:]) / 2)) <= 0.25 * p.box[2]
-                and 1 / 1.25 <= d.box[2] / p.box[2] <= 1.25]
-        assert (t.age, t.hits) in [(p.age + 1, p.hits) for p in near]
+        close = [p for p in tracks if p.age < 30 and p.hits >= 2 and near(d.box, p.box)]
+        assert (t.age, t.hits) in [(p.age + 1, p.hits) for p in close]
         assert all(box_iou(np.array(d.box)[None], np.array(o.box)[None])[0, 0] <= 0.3 for o in dets if not o.tracked)
 
 
