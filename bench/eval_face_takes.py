@@ -3,11 +3,11 @@
 
 ``python bench/eval_face_takes.py MODEL.npz [--takes DIR] [--dump FILE] [--jobs N]`` renders (once,
 into ``--takes``) the four sets of takes that BENCHMARKS.md reports: "validation 2" (ten 1 s takes)
-and "validation 3" (twelve 3 s takes, as long as the bar's), the sets trials, ``TRACK_MARGIN``
-and the follower's frame limits are chosen on; the issue's bar (two 3 s face-mono takes and one
-3 s face-stereo take, 360 camera frames) and the tests' short takes (90 frames). Each camera
-frame is scanned once, down to 7 score units under the model's threshold (about 1 s per 320 x 240
-frame on one core: 2,640 frames, about 25 min with two processes); the candidates are kept in
+and "validation 3" (twelve 3 s takes, as long as the bar's), the sets trials, ``THRESHOLD_MARGIN``,
+``TRACK_MARGIN`` and the follower's frame limits are chosen on; the issue's bar (two 3 s face-mono
+takes and one 3 s face-stereo take, 360 camera frames) and the tests' short takes (90 frames).
+Each camera frame is scanned once, down to 7 score units under the model's threshold (2,640
+frames: 10 min with two processes on a 2-core machine, session 13); the candidates are kept in
 ``--dump`` and the table is computed from them: recall and false positives per frame of every
 frame on its own (``detect``, margin 0) and followed from frame to frame
 (:func:`tracking.face.follow.follow_step`) at several track margins, ``max_tracked_frames`` and
@@ -149,9 +149,9 @@ def main(argv=None) -> int:
     ap.add_argument("model", type=Path, help="an eigenface model (.npz), e.g. tracking/face/data/eigenfaces_default.npz")
     ap.add_argument("--takes", type=Path, default=Path("out/face-takes"), help="where the takes are rendered (kept)")
     ap.add_argument("--dump", type=Path, help="keep the scanned candidates here; read them back if the file exists")
-    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="takes scanned at once (default: one per core)")
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="processes: takes scanned and table rows computed at once (default: one per core)")
     ap.add_argument("--offsets", default="0", help="comma-separated offsets added to the model's threshold, score units "
-                    "(e.g. -1.25,-1,0,0.5: each is a row set of the table)")
+                    "(each a set of the table's rows; write --offsets=-1.75,0 when the first is negative)")
     args = ap.parse_args(argv)
     if args.dump is not None and args.dump.exists():
         dump = pickle.loads(args.dump.read_bytes())
