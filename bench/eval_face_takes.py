@@ -149,7 +149,8 @@ def main(argv=None) -> int:
     ap.add_argument("model", type=Path, help="an eigenface model (.npz), e.g. tracking/face/data/eigenfaces_default.npz")
     ap.add_argument("--takes", type=Path, default=Path("out/face-takes"), help="where the takes are rendered (kept)")
     ap.add_argument("--dump", type=Path, help="keep the scanned candidates here; read them back if the file exists")
-    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="processes: takes scanned and table rows computed at once (default: one per core)")
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                    help="processes: takes scanned and table rows computed at once (default: one per core)")
     ap.add_argument("--offsets", default="0", help="comma-separated offsets added to the model's threshold, score units "
                     "(each a set of the table's rows; write --offsets=-1.75,0 when the first is negative)")
     args = ap.parse_args(argv)
