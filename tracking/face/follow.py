@@ -164,12 +164,13 @@ def follow_step(
         kb = np.array([d.box for d, _, _ in kept])
         kept = [kept[i] for i in non_max_suppression(kb, np.array([d.score for d, _, _ in kept]), iou=nms_iou)]
         if len(found_boxes):  # and none may cover a detection: that face is not seen in this frame
-            unseen += [t for d, _, t in kept if _overlaps(np.array(d.box), found_boxes, nms_iou)]
-            kept = [k for k in kept if not _overlaps(np.array(k[0].box), found_boxes, nms_iou)]
+            covers = [_overlaps(np.array(d.box), found_boxes, nms_iou) for d, _, _ in kept]
+            unseen += [t for (_, _, t), c in zip(kept, covers) if c]
+            kept = [k for k, c in zip(kept, covers) if not c]
     out += [(d, t) for d, t, _ in kept]
     seen = np.array([d.box for d, _ in out]).reshape(-1, 4)
     later = [replace(t, age=t.age + 1, missed=t.missed + 1) for t in unseen
-             if t.missed < max_missed_frames and not _near(seen, np.asarray(t.box, dtype=np.float64), centre_tol, size_tol).any()]
+             if t.missed < max_missed_frames and not _near(seen, np.asarray(t.box), centre_tol, size_tol).any()]
     return [d for d, _ in out], [t for _, t in out] + later
 
 
