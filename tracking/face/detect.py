@@ -127,7 +127,7 @@ def _raw_fft(model: EigenfaceModel, I: np.ndarray) -> tuple:
     Ho, Wo = H - h + 1, W - w + 1
 
     def corr(spec, kf):
-        return sfft.irfft2(spec * kf, s=shape, axes=(-2, -1))[..., :Ho, :Wo].astype(np.float64)
+        return sfft.irfft2(spec * kf, s=shape, axes=(-2, -1))[..., :Ho, :Wo]  # float32 or float64 as the kernels
 
     c = corr(sfft.rfft2(I.astype(np.float32), s=shape)[None], f32)  # (K + 1, Ho, Wo)
     b = corr(sfft.rfft2(I, s=shape)[None], f64[:-1])  # nuisance projections (q, Ho, Wo)
@@ -200,11 +200,12 @@ def window_stats(model: EigenfaceModel, image, *, stride: int = 1, backend: str 
 
     Returns
     -------
-    y : (K, H', W') float64, intensity face-space coordinates; window ``[i, j]`` has its top-left
-        pixel at (row ``stride * i``, column ``stride * j``)
+    y : (K, H', W') float32 (float64 with the torch backend), intensity face-space coordinates;
+        window ``[i, j]`` has its top-left pixel at (row ``stride * i``, column ``stride * j``)
+        (single precision as the correlations it comes from: the score uses it in float32)
     r : (H', W') float64, intensity residual energy DFFS^2
-    yl, rl, e : Laplacian coordinates (K_L, H', W'), residual (H', W') and energy
-        ``||lap(x_n)||^2`` (H', W'); None without a Laplacian space
+    yl, rl, e : Laplacian coordinates (K_L, H', W', float32 as ``y``), residual (H', W') and
+        energy ``||lap(x_n)||^2`` (H', W'), float64; None without a Laplacian space
     ok : (H', W') bool, False where the window is too flat (its statistics are then meaningless)
     """
     I = tone(image, model.log_offset)  # per pixel, so the same as transforming each window
@@ -231,7 +232,8 @@ def window_stats(model: EigenfaceModel, image, *, stride: int = 1, backend: str 
     sp = model.intensity
     # the eigenfaces and the mean face are orthogonal to the nuisance basis and zero outside the
     # mask, so their dot product with the normalised window is the raw one divided by its RMS
-    y = c[:K] * a - (sp.basis @ sp.mean)[:, None, None]
+    a32 = a.astype(np.float32)  # the face-space coordinates in single precision (as the correlations)
+    y = c[:K] * a32 - (sp.basis @ sp.mean).astype(np.float32)[:, None, None]
     r = np.maximum(nm - 2.0 * a * c[K] + float(sp.mean @ sp.mean) - np.sum(y**2, axis=0), 1e-12)
     if model.laplacian is None:
         return y, r, None, None, None, ok
@@ -240,7 +242,7 @@ def window_stats(model: EigenfaceModel, image, *, stride: int = 1, backend: str 
     # the 5-point Laplacian removes the plane, and inside the Laplacian mask its stencil reads
     # only masked pixels: lap(x_n) = lap(I) / rms there
     e = np.maximum(el * a * a, 1e-12)
-    yl = cl[:KL] * a - (lp.basis @ lp.mean)[:, None, None]
+    yl = cl[:KL] * a32 - (lp.basis @ lp.mean).astype(np.float32)[:, None, None]
     rl = np.maximum(e - 2.0 * a * cl[KL] + float(lp.mean @ lp.mean) - np.sum(yl**2, axis=0), 1e-12)
     return y, r, yl, rl, e, ok
 

@@ -329,6 +329,8 @@ class EigenfaceModel:
             if pf.patch_shape != (h // 2, w // 2):
                 raise ShapeError(f"prefilter: its window must be {(h // 2, w // 2)} (half of {self.patch_shape}), got {pf.patch_shape}")
         object.__setattr__(self, "_fft_cache", {})
+        inv = [1.0 / np.sqrt(sp.eigenvalues) for sp in (self.intensity, self.laplacian) if sp is not None]
+        object.__setattr__(self, "_inv_sqrt_ev", tuple(v.astype(np.float32) for v in inv))
 
     # ------------------------------------------------------------------ properties
 
@@ -635,23 +637,105 @@ class EigenfaceModel:
             out += tmp
         return out
 
-    def _score_stats(self, y, r, yl, rl, e) -> np.ndarray:
+    def _score_stats(self, y, r, yl, rl, e, *, chunk: int = 8192) -> np.ndarray:
         """The learned score from window statistics (:meth:`_stats`, or a frame's from
-        :func:`tracking.face.detect.window_stats`; any common trailing shape): :meth:`_combine`
-        then the verifier's ``rescore`` of the :meth:`_features` list, without holding every
-        feature map: the linear score takes the features one at a time, and the verifier
-        recomputes them for the windows past its gate only."""
-        s = self._combine(self._iter_features(y, r, yl, rl, e), np.shape(r))
-        if self.verifier is None:
-            return s
+        :func:`tracking.face.detect.window_stats`; any common trailing shape).
 
-        def at(sel):
-            def take(a):  # (K, *window shape) -> (K, n); (*window shape) -> (n,)
-                return None if a is None else a.reshape(a.shape[: a.ndim - r.ndim] + (-1,))[..., sel]
+        The same score as :meth:`_combine` of the :meth:`_features` then the verifier's
+        ``rescore`` (to float32 rounding, about 1e-5 score units), computed ``chunk`` windows at
+        a time in one float32 (features, windows) block (:meth:`_feature_block`): clipped once,
+        one matrix-vector product for the linear score, and the verifier's network on the block's
+        columns that pass its gate, so no feature is computed twice and a frame's feature maps are
+        never all held at once.
+        """
+        shape = np.shape(r)
+        n = int(np.prod(shape, dtype=np.int64))
+        K = y.shape[0]
+        flat = [None if a is None else np.reshape(a, (a.shape[0], n) if a.ndim > len(shape) else (n,))
+                for a in (y, r, yl, rl, e)]
+        wts = self.weights
+        a = wts.weights / wts.scale
+        a32 = a.astype(np.float32)
+        bias = wts.bias - float(a @ wts.centre)
+        lo = wts.lo.astype(np.float32)[:, None]
+        hi = wts.hi.astype(np.float32)[:, None]
+        ver = self.verifier
+        if ver is not None:
+            W0, b0 = ver.layers[0]
+            W0t = (W0 / wts.scale[:, None]).T.astype(np.float32)
+            b0f = (b0 - (wts.centre / wts.scale) @ W0).astype(np.float32)
+        out = np.empty(n)
+        block = np.empty((self.n_features, min(int(chunk), max(n, 1))), dtype=np.float32)
+        for i in range(0, n, int(chunk)):
+            sl = slice(i, min(i + int(chunk), n))
+            phi = block[:, : sl.stop - sl.start]
+            self._feature_block(*(None if f is None else f[..., sl] for f in flat), out=phi)
+            np.clip(phi, lo, hi, out=phi)
+            s = (a32 @ phi).astype(np.float64) + bias
+            if ver is not None:
+                with np.errstate(invalid="ignore"):
+                    g = np.flatnonzero(s >= ver.gate)
+                if g.size > phi.shape[1] // 4:  # the network on every column costs less than a gather of many
+                    s[g] = ver.gate + np.logaddexp(0.0, ver._logit_t(phi, W0t, b0f)[g])
+                elif g.size:
+                    s[g] = ver.gate + np.logaddexp(0.0, ver._logit_t(phi[:, g], W0t, b0f))
+            out[sl] = s
+        return out.reshape(shape)
 
-            return self._features(*(take(a) for a in (y, r, yl, rl, e)))
+    def _feature_block(self, y, r, yl, rl, e, *, out: np.ndarray) -> np.ndarray:
+        """The features of n windows, in :meth:`features`' order, written into ``out``.
 
-        return self.verifier.rescore(s, at, self.weights)
+        Parameters
+        ----------
+        y : (K, n), r : (n,), yl : (K_L, n) or None, rl, e : (n,) or None; window statistics
+        out : (F, n) float32, overwritten
+
+        Returns
+        -------
+        out (unclipped features; NaN columns where a statistic is NaN)
+        """
+        K = y.shape[0]
+        out[:K] = y
+        out[:K] *= self._inv_sqrt_ev[0][:, None]
+        z = out[:K]
+        np.multiply(z, z, out=out[K : 2 * K])
+        k = 2 * K
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lr = np.log(np.asarray(r, dtype=np.float64) / self.intensity.rho).astype(np.float32)
+        out[k] = lr
+        np.multiply(lr, lr, out=out[k + 1])
+        k += 2
+        I, J = self._cross_pairs(K)
+        if len(I):
+            np.multiply(z[I], z[J], out=out[k : k + len(I)])
+            k += len(I)
+        if self.laplacian is not None:
+            KL = yl.shape[0]
+            zl = out[k : k + KL]
+            zl[:] = yl
+            zl *= self._inv_sqrt_ev[1][:, None]
+            np.multiply(zl, zl, out=out[k + KL : k + 2 * KL])
+            k += 2 * KL
+            with np.errstate(divide="ignore", invalid="ignore"):
+                lrl = np.log(np.asarray(rl, dtype=np.float64) / self.laplacian.rho).astype(np.float32)
+                le = np.log(np.asarray(e, dtype=np.float64) / max(int(self._lap_mask.sum()), 1)).astype(np.float32)
+            out[k], out[k + 2] = lrl, le
+            np.multiply(lrl, lrl, out=out[k + 1])
+            np.multiply(le, le, out=out[k + 3])
+            k += 4
+            IL, JL = self._cross_pairs(KL)
+            if len(IL):
+                np.multiply(zl[IL], zl[JL], out=out[k : k + len(IL)])
+                k += len(IL)
+        if k != out.shape[0]:
+            raise ShapeError(f"feature block: wrote {k} features, expected {out.shape[0]}")
+        return out
+
+    def _cross_pairs(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Index pairs (i, j), i < j < min(C, k), in :func:`_iter_cross`'s order."""
+        c = min(int(self.cross_components), int(k))
+        I, J = np.triu_indices(c, 1)
+        return I, J
 
     def _finish(self, s: np.ndarray, p: np.ndarray) -> np.ndarray:
         nan = np.isnan(p).reshape(len(p), -1).any(axis=1)

@@ -14,10 +14,13 @@ the face-free windows that pass the gate (:func:`fit_verifier`):
 so a window rejected by the first stage always ranks below any it passes, the score is still
 "higher is more face-like", and detection's local maxima, non-maximum suppression and threshold
 calibration work on it unchanged. The features of every window still come from correlations
-(:func:`tracking.face.detect.window_stats`); only the gated windows go through the network, in
-float32 blocks (no loop over windows), in numpy. With the shipped model's lenient gate (99.9 % of
-the training faces) that is a quarter to a half of a frame's windows (27 % of a 640x480 room frame's,
-53 % of the astronaut's) and about a quarter of detection's time.
+(:func:`tracking.face.detect.window_stats`); the network's output is used for the gated windows
+only, computed in float32 blocks of windows (no loop over windows), in numpy
+(:meth:`~tracking.face.eigenfaces.EigenfaceModel._score_stats`: a block's gated columns are
+gathered when they are a quarter or less of it, else the network runs on every column, which costs
+less than the gather). With the shipped model's lenient gate (99.9 % of the training faces) that
+is a quarter to a half of a frame's windows (27 % of a 640x480 room frame's, 53 % of the
+astronaut's).
 """
 
 from __future__ import annotations

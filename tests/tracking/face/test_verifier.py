@@ -156,13 +156,22 @@ def test_standardised_clips_then_scales():
 
 
 def test_score_from_window_statistics_equals_the_score_of_the_feature_list(verified):
-    """The model's score takes the features one at a time and recomputes them for the gated
-    windows: the same numbers as combining the whole feature list."""
+    """The model's score builds the features in float32 blocks, a chunk of windows at a time,
+    and runs the network on the block's gated columns (gathered when few, every column when
+    many): the same numbers as combining the whole float64 feature list, to float32 rounding."""
     _, mv, _ = verified
     rng = np.random.default_rng(5)
-    win = np.clip(lfw_training_faces()[:40] + rng.normal(0, 0.05, (40, 25, 25)), 0, 1)
+    faces = np.clip(lfw_training_faces()[:40] + rng.normal(0, 0.05, (40, 25, 25)), 0, 1)
+    noise = rng.random((60, 25, 25))
+    win = np.concatenate([faces, noise])[rng.permutation(100)]
     stats = mv._stats(mv.normalise(win))
     feats = mv._features(*stats)
+    block = mv._feature_block(*stats, out=np.empty((mv.n_features, 100), np.float32))
+    assert np.allclose(block, np.stack(feats), rtol=1e-6, atol=1e-6)
     want = mv.verifier.rescore(mv._combine(feats), feats, mv.weights)
-    assert np.sum(want >= mv.verifier.gate) > 0
-    assert np.array_equal(mv._score_stats(*stats), want)
+    gated = want >= mv.verifier.gate
+    assert 0 < np.sum(gated) < 100
+    for chunk in (3, 8, 100, 1000):  # blocks of mostly gated and of mostly ungated windows
+        got = mv._score_stats(*stats, chunk=chunk)
+        assert np.allclose(got, want, rtol=0, atol=1e-4), chunk
+        assert np.array_equal(got >= mv.verifier.gate, gated)
