@@ -34,6 +34,7 @@ from tracking.face.eigenfaces import EigenfaceModel, as_grey, laplacian, load_de
 __all__ = [
     "Detection",
     "window_stats",
+    "window_stats_at",
     "score_map",
     "pyramid_scales",
     "pyramid_levels",
@@ -208,8 +209,7 @@ def window_stats(model: EigenfaceModel, image, *, stride: int = 1, backend: str 
         energy ``||lap(x_n)||^2`` (H', W'), float64; None without a Laplacian space
     ok : (H', W') bool, False where the window is too flat (its statistics are then meaningless)
     """
-    I = tone(image, model.log_offset)  # per pixel, so the same as transforming each window
-    I = I - I.mean()
+    I = _centred(model, image)
     stride = int(stride)
     if stride < 1:
         raise InputError(f"stride: expected a positive integer, got {stride}")
@@ -224,6 +224,67 @@ def window_stats(model: EigenfaceModel, image, *, stride: int = 1, backend: str 
                 cl, el = cl[:, ::stride, ::stride], el[::stride, ::stride]
     else:
         c, b, s2, cl, el = _raw_torch(model, I, stride)
+    return _stats_from_raw(model, c, b, s2, cl, el)
+
+
+def _centred(model: EigenfaceModel, image) -> np.ndarray:
+    """The image in the model's units (:func:`tone`) less its mean: what the correlations see."""
+    I = tone(image, model.log_offset)  # per pixel, so the same as transforming each window
+    return I - I.mean()
+
+
+def _raw_at(model: EigenfaceModel, I: np.ndarray, rows: np.ndarray, cols: np.ndarray, Lw: np.ndarray | None = None) -> tuple:
+    """The correlations of :func:`_raw_fft` at chosen windows only: the windows gathered, then
+    matrix products (float32 for the face spaces, float64 for the nuisance basis and the masks
+    as there). Each output has a trailing axis of length n = len(rows). ``Lw``: the Laplacian
+    of ``I`` if already computed."""
+    h, w = model.patch_shape
+    sp = model.intensity
+    win = np.lib.stride_tricks.sliding_window_view(I, (h, w))[rows, cols].reshape(len(rows), h * w)
+    k32 = np.concatenate([sp.basis, sp.mean[None]]).astype(np.float32)
+    c = k32 @ win.T.astype(np.float32)  # (K + 1, n)
+    b = model._Q.T @ win.T  # (q, n)
+    s2 = (win * win) @ model.mask.reshape(-1).astype(np.float64)
+    if model.laplacian is None:
+        return c, b, s2, None, None
+    lp = model.laplacian
+    Lw = laplacian(I[None])[0] if Lw is None else Lw
+    lwin = np.lib.stride_tricks.sliding_window_view(Lw, (h - 2, w - 2))[rows, cols].reshape(len(rows), -1)
+    kl = np.concatenate([lp.basis, lp.mean[None]]).astype(np.float32)
+    cl = kl @ lwin.T.astype(np.float32)
+    el = (lwin * lwin) @ model._lap_mask.reshape(-1).astype(np.float64)
+    return c, b, s2, cl, el
+
+
+def window_stats_at(model: EigenfaceModel, image, rows, cols) -> tuple:
+    """:func:`window_stats` of chosen windows only (gathered, no correlation over the image).
+
+    Parameters
+    ----------
+    model : EigenfaceModel
+    image : (H, W) float grey values, finite
+    rows, cols : (n,) int, top-left pixels of the windows (0 <= row <= H - h, 0 <= col <= W - w)
+
+    Returns
+    -------
+    y, r, yl, rl, e, ok : as :func:`window_stats` with the window axes replaced by one of length
+        n (the same numbers to float32 rounding)
+    """
+    rows = np.asarray(rows, dtype=np.intp).reshape(-1)
+    cols = np.asarray(cols, dtype=np.intp).reshape(-1)
+    I = as_grey(image, name="image")
+    h, w = model.patch_shape
+    if rows.shape != cols.shape:
+        raise ShapeError(f"rows, cols: expected the same length, got {rows.shape} and {cols.shape}")
+    if rows.size and not (rows.min() >= 0 and cols.min() >= 0 and rows.max() <= I.shape[0] - h
+                          and cols.max() <= I.shape[1] - w):
+        raise InputError(f"rows, cols: windows must lie in the {I.shape[1]} x {I.shape[0]} image: top-left rows "
+                         f"0..{I.shape[0] - h} and columns 0..{I.shape[1] - w}")
+    return _stats_from_raw(model, *_raw_at(model, _centred(model, I), rows, cols))
+
+
+def _stats_from_raw(model: EigenfaceModel, c, b, s2, cl, el) -> tuple:
+    """Window statistics from the raw correlations (any common trailing shape)."""
     K, nm = model.n_components, model.n_mask
     r2 = s2 - np.sum(b**2, axis=0)
     rms = np.sqrt(np.maximum(r2, 0.0) / nm)
@@ -233,7 +294,8 @@ def window_stats(model: EigenfaceModel, image, *, stride: int = 1, backend: str 
     # the eigenfaces and the mean face are orthogonal to the nuisance basis and zero outside the
     # mask, so their dot product with the normalised window is the raw one divided by its RMS
     a32 = a.astype(np.float32)  # the face-space coordinates in single precision (as the correlations)
-    y = c[:K] * a32 - (sp.basis @ sp.mean).astype(np.float32)[:, None, None]
+    sh = (-1,) + (1,) * (c.ndim - 1)
+    y = c[:K] * a32 - (sp.basis @ sp.mean).astype(np.float32).reshape(sh)
     r = np.maximum(nm - 2.0 * a * c[K] + float(sp.mean @ sp.mean) - np.sum(y**2, axis=0), 1e-12)
     if model.laplacian is None:
         return y, r, None, None, None, ok
@@ -242,7 +304,7 @@ def window_stats(model: EigenfaceModel, image, *, stride: int = 1, backend: str 
     # the 5-point Laplacian removes the plane, and inside the Laplacian mask its stencil reads
     # only masked pixels: lap(x_n) = lap(I) / rms there
     e = np.maximum(el * a * a, 1e-12)
-    yl = cl[:KL] * a32 - (lp.basis @ lp.mean).astype(np.float32)[:, None, None]
+    yl = cl[:KL] * a32 - (lp.basis @ lp.mean).astype(np.float32).reshape(sh)
     rl = np.maximum(e - 2.0 * a * cl[KL] + float(lp.mean @ lp.mean) - np.sum(yl**2, axis=0), 1e-12)
     return y, r, yl, rl, e, ok
 
@@ -271,13 +333,18 @@ def score_map(model: EigenfaceModel, image, *, stride: int = 1, backend: str = "
         raise ShapeError(f"image: {I.shape} is smaller than the model's window {model.patch_shape}")
     if not np.all(np.isfinite(I)):
         raise InputError("image: contains NaN or infinite values")
-    y, r, yl, rl, e, ok = window_stats(model, I, stride=stride, backend=backend)
+    return _score_from_stats(model, *window_stats(model, I, stride=stride, backend=backend))
+
+
+def _score_from_stats(model: EigenfaceModel, y, r, yl, rl, e, ok) -> np.ndarray:
+    """:meth:`EigenfaceModel.score` from window statistics (:func:`window_stats`); -inf where
+    the window is too flat."""
     if model.weights is None:
-        difs = np.tensordot(1.0 / model.intensity.eigenvalues, y**2, axes=1)
+        difs = np.tensordot(1.0 / model.intensity.eigenvalues, y.astype(np.float64) ** 2, axes=1)
         s = -(difs + r / model.intensity.rho) / model.n_mask
     else:
         s = model._score_stats(y, r, yl, rl, e)
-    s[~ok] = -np.inf
+    s[~ok | np.isnan(s)] = -np.inf
     return s
 
 
@@ -356,20 +423,24 @@ def _local_maxima(s: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarr
 
 
 def _refine(model: EigenfaceModel, level: np.ndarray, r: np.ndarray, c: np.ndarray, step: int):
-    """Exact scores of the windows within ``step - 1`` pixels of coarse-grid candidates; the best each."""
+    """The windows within ``step - 1`` pixels of coarse-grid candidates, scored like
+    :func:`score_map` (:func:`window_stats_at`, each window once); the best of each candidate's."""
     h, w = model.patch_shape
     H, W = level.shape
     offs = np.arange(-(step - 1), step)
     dr, dc = np.meshgrid(offs, offs, indexing="ij")
     rr = np.clip(r[:, None] + dr.ravel()[None], 0, H - h)
     cc = np.clip(c[:, None] + dc.ravel()[None], 0, W - w)
-    win = np.lib.stride_tricks.sliding_window_view(level, (h, w))
-    flat_r, flat_c = rr.ravel(), cc.ravel()
-    sc = np.empty(len(flat_r))
-    for i in range(0, len(flat_r), 8192):  # bounded memory: 8192 windows at a time
-        sc[i : i + 8192] = model.score(win[flat_r[i : i + 8192], flat_c[i : i + 8192]])
-    sc = sc.reshape(rr.shape)
-    sc = np.where(np.isnan(sc), -np.inf, sc)
+    key = rr.ravel() * (W - w + 1) + cc.ravel()
+    uniq, inv = np.unique(key, return_inverse=True)  # neighbouring candidates share windows
+    I = _centred(model, level)
+    Lw = None if model.laplacian is None else laplacian(I[None])[0]
+    sc = np.empty(len(uniq))
+    for i in range(0, len(uniq), 4096):  # bounded memory: 4096 windows at a time
+        u = uniq[i : i + 4096]
+        stats = _stats_from_raw(model, *_raw_at(model, I, u // (W - w + 1), u % (W - w + 1), Lw))
+        sc[i : i + 4096] = _score_from_stats(model, *stats)
+    sc = sc[inv].reshape(rr.shape)
     best = np.argmax(sc, axis=1)
     k = np.arange(len(r))
     return rr[k, best], cc[k, best], sc[k, best]
@@ -481,7 +552,7 @@ def _prefiltered(model: EigenfaceModel, level: np.ndarray):
     half = halve(level)
     if half.shape[0] < pf.patch_shape[0] or half.shape[1] < pf.patch_shape[1]:
         return None
-    rr, cc = _local_maxima(score_map(pf, half, backend="torch"), pf.threshold)
+    rr, cc = _local_maxima(score_map(pf, half, backend="fft"), pf.threshold)
     if len(rr) == 0:
         return rr, cc, np.zeros(0)
     # +-2 pixels, not 1: the prefilter's maximum is often a pixel or two from the full model's

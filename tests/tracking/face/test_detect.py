@@ -21,6 +21,8 @@ from tracking.face.detect import (
     non_max_suppression,
     pyramid_scales,
     score_map,
+    window_stats,
+    window_stats_at,
 )
 from tracking.face.detect_files import detect_files
 from tracking.face.eigenfaces import EigenfaceModel, load_default
@@ -88,6 +90,30 @@ def test_score_map_agrees_with_per_window_scores_of_a_log_model():
         sm = score_map(m, img, **kw)
         assert np.array_equal(np.isfinite(sm), fin)
         assert np.max(np.abs(sm[fin] - direct[fin])) < tol
+
+
+def test_window_stats_at_chosen_windows_are_those_of_the_whole_image(small_model):
+    """Gathered windows (the refinement's path) and the FFT correlations of every window give the
+    same statistics, and so the same scores, to single-precision rounding; flat windows are
+    flagged in both."""
+    rng = np.random.default_rng(3)
+    img = (0.4 + 0.2 * rng.random((60, 75))).astype(np.float32)
+    img[9:34, 17:42] = lfw_training_faces()[3]
+    img[30:, 50:] = 0.5  # flat: not ok
+    full = window_stats(small_model, img)
+    r = rng.integers(0, 36, 300)
+    c = rng.integers(0, 51, 300)
+    at = window_stats_at(small_model, img, r, c)
+    for name, f, a in zip(("y", "r", "yl", "rl", "e"), full[:5], at[:5]):
+        f = f[..., r, c]
+        ok = full[5][r, c]
+        assert a.shape == f.shape, name
+        assert np.allclose(a[..., ok], f[..., ok], rtol=1e-4, atol=1e-4), name
+    assert np.array_equal(at[5], full[5][r, c])
+    assert 0 < at[5].sum() < 300
+    for rr, cc in (([36], [0]), ([-1], [0]), ([0], [51])):  # off the image (a negative index would wrap)
+        with pytest.raises(InputError, match="must lie in"):
+            window_stats_at(small_model, img, rr, cc)
 
 
 def test_stride_two_finds_the_same_best_window(small_model):
