@@ -1,14 +1,15 @@
 """Eigenfaces against OpenCV: detection (time, recall, false positives) and identification.
 
-Detection: the shipped eigenface model (tracking.face.detect.detect, with its default in-plane
-rotations and upright only, every window scored; on a stride-2 grid refined, detect(stride=2); and
-with its prefilter, detect(cascade=True)) and OpenCV's
+Detection: the shipped eigenface model (tracking.face.detect.detect as it runs by default: a
+stride-2 grid, its maxima refined, with its in-plane rotations, and upright only; every window
+scored, detect(stride=1); and with its prefilter, detect(cascade=True)) and OpenCV's
 haarcascade_frontalface_default (scaleFactor 1.1, minNeighbors 5), both with a 40 px minimum
 face, on the same 640 x 480 synthetic frames (a rendered Candide head of 60-200 px over a "room"
 or a cluttered background, plus frames without a head). A detection finds the head when its
 centre is within 25 % of the face width of the true box's centre and its width is 0.6-1.6 times
 the true width (loose enough for Haar's differently framed boxes); every other detection is a
-false positive. Time is wall time per frame on this machine, single process.
+false positive. Time is wall time per frame on this machine, single process, the detectors taking turns frame by
+frame (so that CPU steal, which comes and goes, weighs on each alike).
 
 Identification: 12 synthetic identities enrolled with 6 crops each, tested on 8 others each
 (poses within 15 degrees); ours (tracking.face.identify.FaceGallery, three metrics) and
@@ -69,8 +70,8 @@ def detection_rows() -> list[dict]:
     def ours_upright(img):
         return [d.box for d in detect(img, model, min_size=40, angles=(0.0,))]
 
-    def ours_coarse(img):
-        return [d.box for d in detect(img, model, min_size=40, stride=2)]
+    def ours_every_window(img):
+        return [d.box for d in detect(img, model, min_size=40, stride=1)]
 
     def ours_cascade(img):
         return [d.box for d in detect(img, model, min_size=40, cascade=True)]
@@ -85,18 +86,26 @@ def detection_rows() -> list[dict]:
     rows = []
     for bg, (heads, empty) in frames.items():
         detectors = [("eigenfaces (ours, rolls -10/0/10 deg)", ours), ("eigenfaces (ours, upright only)", ours_upright),
-                     ("eigenfaces, stride-2 grid refined (rolls)", ours_coarse)]
+                     ("eigenfaces, every window (rolls)", ours_every_window)]
         if model.prefilter is not None:
             detectors += [("eigenfaces, cascade (rolls -10/0/10 deg)", ours_cascade),
                           ("eigenfaces, cascade (upright only)", ours_cascade_upright)]
-        for name, fn in detectors + [("OpenCV Haar frontalface_default", haar)]:
+        detectors = detectors + [("OpenCV Haar frontalface_default", haar)]
+        for _, fn in detectors:
             fn(heads[0].image)  # warm-up
-            t0 = time.perf_counter()
-            boxes = [fn(sc.image) for sc in heads + empty]
-            dt = (time.perf_counter() - t0) / len(boxes)
-            recall, fp = _score(boxes, heads + empty)
-            rows.append({"background": bg, "detector": name, "ms/frame": 1000 * dt, "recall": recall, "false pos/frame": fp,
-                         "frames": f"{len(heads)} + {len(empty)} empty"})
+        # every detector on a frame before the next frame: CPU steal that comes and goes over
+        # minutes then weighs on all of them alike
+        boxes = {name: [] for name, _ in detectors}
+        times = {name: 0.0 for name, _ in detectors}
+        for sc in heads + empty:
+            for name, fn in detectors:
+                t0 = time.perf_counter()
+                boxes[name].append(fn(sc.image))
+                times[name] += time.perf_counter() - t0
+        for name, _ in detectors:
+            recall, fp = _score(boxes[name], heads + empty)
+            rows.append({"background": bg, "detector": name, "ms/frame": 1000 * times[name] / len(boxes[name]),
+                         "recall": recall, "false pos/frame": fp, "frames": f"{len(heads)} + {len(empty)} empty"})
     return rows
 
 
@@ -110,6 +119,7 @@ def astronaut_rows() -> list[dict]:
     truth = np.array([[175.6, 62.2, 114.7, 114.7]])
     casc = cv2.CascadeClassifier(cv2.data.haarcascades + "haarcascade_frontalface_default.xml")
     rows = []
+    detect(img, load_default(), min_size=40)  # warm-up (the model, torch, the FFT plans)
     t0 = time.perf_counter()
     ours = [d.box for d in detect(img, load_default(), min_size=40)]
     t1 = time.perf_counter()

@@ -66,7 +66,7 @@ def render(root: Path) -> None:
 
 def _scan_take(args) -> tuple[int, dict]:
     """One take's ``(seed, {camera: [(boxes, scores, truth box), ...]})`` (a worker of :func:`scan`)."""
-    model_path, folder, seed = args
+    model_path, folder, seed, scan_kw = args
     from capture.frames import iter_frames
     from capture.take import Take
     from markerless.face_truth import truth_face_boxes
@@ -78,18 +78,20 @@ def _scan_take(args) -> tuple[int, dict]:
     rows: dict = {}
     for i, frames in iter_frames(Take.open(folder)):
         for cam, img in frames.items():
-            b, s = candidates(img, model, model.threshold - DEPTH, angles=DEFAULT_ANGLES, stride=1)
+            b, s = candidates(img, model, model.threshold - DEPTH, angles=DEFAULT_ANGLES, **scan_kw)
             rows.setdefault(cam, []).append((b, s, truth[cam][i]))
     print(f"scanned {folder.name}", file=sys.stderr, flush=True)
     return seed, rows
 
 
-def scan(model_path: Path, root: Path, jobs: int = 1) -> dict:
+def scan(model_path: Path, root: Path, jobs: int = 1, **scan_kw) -> dict:
     """``{"threshold": t, "takes": {seed: {camera: [(boxes (N, 4), scores (N,), truth box (4,)), ...]}}}``:
-    each frame's candidate windows down to ``threshold - DEPTH``, ``jobs`` takes at a time."""
+    each frame's candidate windows down to ``threshold - DEPTH``, ``jobs`` takes at a time; ``scan_kw``
+    (``stride``, ``coarse_margin``) as :func:`~tracking.face.detect.candidates` takes them."""
     from tracking.face.modelfile import load_model
 
-    work = [(model_path, root / f"{preset}-{seed}", seed) for group in TAKES.values() for preset, seed, _ in group]
+    work = [(model_path, root / f"{preset}-{seed}", seed, scan_kw) for group in TAKES.values()
+            for preset, seed, _ in group]
     work.sort(key=lambda w: -sum(f.stat().st_size for f in (w[1] / "videos").glob("*")))  # the longest first
     if jobs > 1:
         os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core per take
@@ -153,12 +155,16 @@ def main(argv=None) -> int:
                     help="processes: takes scanned and table rows computed at once (default: one per core)")
     ap.add_argument("--offsets", default="0", help="comma-separated offsets added to the model's threshold, score units "
                     "(each a set of the table's rows; write --offsets=-1.75,0 when the first is negative)")
+    ap.add_argument("--stride", type=int, default=None, help="the scan's first-pass grid (1 or 2; default: detect's)")
+    ap.add_argument("--coarse-margin", type=float, default=None,
+                    help="with --stride 2: how far under the threshold grid maxima are refined (default: detect's)")
     args = ap.parse_args(argv)
+    scan_kw = {k: v for k, v in (("stride", args.stride), ("coarse_margin", args.coarse_margin)) if v is not None}
     if args.dump is not None and args.dump.exists():
         dump = pickle.loads(args.dump.read_bytes())
     else:
         render(args.takes)
-        dump = scan(args.model, args.takes, max(int(args.jobs), 1))
+        dump = scan(args.model, args.takes, max(int(args.jobs), 1), **scan_kw)
         if args.dump is not None:
             args.dump.parent.mkdir(parents=True, exist_ok=True)
             args.dump.write_bytes(pickle.dumps(dump))

@@ -190,20 +190,22 @@ def detect() -> None:
 @click.option("--every", "frame_step", type=click.IntRange(min=1), default=1, show_default=True,
               help="Videos: use every N-th frame.")
 @click.option("--max-frames", type=click.IntRange(min=1), help="Videos: stop after this many frames each.")
-@click.option("--coarse", is_flag=True,
-              help="Score a stride-2 grid and refine its maxima instead of every window: about 2x faster on "
-                   "640 x 480 frames, a few faces fewer.")
+@click.option("--every-window", is_flag=True,
+              help="Score every window of the pyramid (FFT correlations) instead of a stride-2 grid whose "
+                   "maxima are refined: what the threshold is calibrated on, the same faces on our tests' "
+                   "takes, about 3x slower.")
 @click.option("--no-track", is_flag=True,
               help="Videos: every frame on its own. By default a face found in two frames is kept in the next "
                    "ones (up to 20 frames after it last reached the threshold, and through a frame where it is "
                    "not seen) while a window near it scores above a lower threshold "
                    "(tracking.face.follow.TRACK_MARGIN under it); such detections are marked tracked.")
-def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, frame_step, max_frames, coarse,
+def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, frame_step, max_frames, every_window,
                  no_track) -> None:
     """Find faces in images or videos with the eigenface detector.
 
-    Every window of a scale pyramid is scored by its distance from and in the face space (one
-    correlation per eigenface, no loop over windows), overlapping boxes are suppressed and the
+    The windows of a scale pyramid are scored by their distance from and in the face space (one
+    correlation per eigenface, no loop over windows; a stride-2 grid first, its maxima refined to
+    the best window within a pixel, or every window), overlapping boxes are suppressed and the
     rest are kept when they reach the model's threshold (calibrated on face-free images when the
     model was built, plus a margin: a face is only started where it is clear). Boxes are x, y,
     width, height in pixels; a score is higher for more face-like windows. SOURCES are image
@@ -214,7 +216,7 @@ def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, fr
     from tracking.face.eigenfaces import EigenfaceModel, load_default
 
     model = EigenfaceModel.load(model_path) if model_path else load_default()
-    kwargs = {"min_size": min_size, "max_size": max_size, "threshold": threshold, "stride": 2 if coarse else 1}
+    kwargs = {"min_size": min_size, "max_size": max_size, "threshold": threshold, "stride": 1 if every_window else 2}
     results = []
     for res in iter_detect_files(sources, model, frame_step=frame_step, max_frames=max_frames, track=not no_track,
                                  progress=not as_json and sys.stderr.isatty(), **kwargs):

@@ -91,10 +91,12 @@ def test_detect_faces_prints_boxes_and_json(tmp_path):
     assert [d["score"] for d in dets] == sorted((d["score"] for d in dets), reverse=True)
     text = _run("detect", "faces", str(img))
     assert text.returncode == 0 and f"{img}: {len(dets)} face" in text.stdout
-    # --coarse (stride-2 grid, refined) finds the astronaut's face too (box 175.6, 62.2, 114.7 px)
-    coarse = json.loads(_run("detect", "faces", str(img), "--json", "--coarse").stdout)[0]["detections"]
-    for found in (dets, coarse):
+    # the default (stride-2 grid, refined) and --every-window find the astronaut's face (box 175.6,
+    # 62.2, 114.7 px), the same window with the same score to float32 rounding
+    every = json.loads(_run("detect", "faces", str(img), "--json", "--every-window").stdout)[0]["detections"]
+    for found in (dets, every):
         assert any(np.allclose(d["box"], [175.6, 62.2, 114.7, 114.7], atol=15) for d in found), found
+    assert np.allclose(dets[0]["box"], every[0]["box"]) and abs(dets[0]["score"] - every[0]["score"]) < 1e-3
 
 
 def test_detect_faces_follows_faces_in_video_unless_no_track(tmp_path, fade_face):

@@ -1,12 +1,15 @@
 """Face detection with an eigenface model: a scale pyramid of score maps, then non-maximum suppression.
 
 For each pyramid level the image is shrunk (area averaging) so that faces of one size fill the
-model's ``h x w`` window, every window of the level is scored at once (:func:`score_map`:
-correlations by FFT of the image and of its Laplacian with the eigenfaces, the mean faces, the
+model's ``h x w`` window, the windows of the level are scored at once (:func:`score_map`:
+correlations of the image and of its Laplacian with the eigenfaces, the mean faces, the
 nuisance basis and the mask give every window's face-space coordinates, residuals and contrast;
 :mod:`tracking.face.eigenfaces` explains why that is exact), and the local maxima that reach the
-threshold become candidate boxes. Greedy non-maximum suppression across all levels keeps the
-best of overlapping boxes.
+threshold become candidate boxes. By default (:func:`detect`) a grid of step 2 is scored first
+(direct convolutions) and its local maxima down to :data:`COARSE_MARGIN` under the threshold are
+refined to the best window within a pixel (:func:`window_stats_at`: those windows gathered);
+``stride=1`` scores every window (FFT correlations). Greedy non-maximum suppression across all
+levels keeps the best of overlapping boxes.
 
 The threshold is the model's, calibrated when the model was built on face-free images (see
 :func:`tracking.face.train.calibrate_threshold`), unless one is given.
@@ -20,6 +23,7 @@ third of the way down, mouth about 70 %, see :data:`tracking.face.train.CROP_LAN
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -45,7 +49,16 @@ __all__ = [
     "non_max_suppression",
     "detect",
     "DEFAULT_ANGLES",
+    "COARSE_MARGIN",
 ]
+
+#: How far under the threshold the local maxima of the stride-2 grid are refined (score units),
+#: :func:`detect`'s default scan: deep enough that the refined windows are nearly those the
+#: every-window scan finds (session 14, every frame on its own: the issue-bar face takes 298 of
+#: 360 against 300, the tests' short takes 81 of 90 as it; 5 found 280 and 79, 9 299 and 81 at
+#: twice the time, since under the verifier's gate the grid has many more maxima; the bench's
+#: 640 x 480 frames the same heads as every window), at about half its time or less.
+COARSE_MARGIN = 7.0
 
 #: In-plane rotations :func:`detect` searches by default, degrees: heads rolled (or seen rolled,
 #: as a turned and tilted head is) by up to about 15 degrees either way.
@@ -160,6 +173,24 @@ def _torch_kernels(model: EigenfaceModel):
     return cache["torch"]
 
 
+@contextlib.contextmanager
+def _torch_threads(n: int):
+    """torch's intra-op threads set to ``n`` for a block, then back. One for the detector's small
+    convolutions: torch's thread pool and numpy's around them fight over the cores otherwise
+    (measured on a 2-core machine, session 14: a 320 x 240 frame's stride-2 scan 0.5-0.6 s with
+    torch's default two threads, 0.09 s with one)."""
+    import torch
+
+    before = torch.get_num_threads()
+    if before != n:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        if before != n:
+            torch.set_num_threads(before)
+
+
 def _raw_torch(model: EigenfaceModel, I: np.ndarray, stride: int) -> tuple:
     """Window correlations by direct convolution (torch), on a grid of step ``stride``.
 
@@ -172,7 +203,7 @@ def _raw_torch(model: EigenfaceModel, I: np.ndarray, stride: int) -> tuple:
     kernels = _torch_kernels(model)
     K = model.n_components
     conv = torch.nn.functional.conv2d
-    with torch.no_grad():
+    with torch.no_grad(), _torch_threads(1):
         t = torch.from_numpy(np.ascontiguousarray(I, dtype=np.float32))[None, None]
         out = conv(t, kernels[0], stride=stride)[0].double().numpy()
         s2 = conv(t * t, kernels[1], stride=stride)[0, 0].double().numpy()
@@ -455,15 +486,16 @@ def candidates(
     max_size: float | None = None,
     scale_step: float = 1.15,
     stride: int = 2,
-    coarse_margin: float = 1.5,
+    coarse_margin: float = COARSE_MARGIN,
     angles: Sequence[float] = (0.0,),
     cascade: bool = False,
+    near: tuple | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """All local-maximum windows of the pyramid that score at least ``threshold`` (before NMS).
 
     With ``stride`` 2 every level is first scored on a grid of step 2 (direct convolutions);
     local maxima there within ``coarse_margin`` of the threshold are refined to the best window
-    within a pixel, scored exactly by :meth:`EigenfaceModel.score`. A model with a
+    within a pixel, scored as :func:`score_map` scores it (:func:`window_stats_at`). A model with a
     :attr:`~EigenfaceModel.prefilter` can be scanned on that grid by the prefilter instead
     (``cascade=True``), at half resolution (:func:`halve`): each of its local maxima above its
     own threshold is refined to the best full-model window within 2 pixels (``coarse_margin``
@@ -480,17 +512,24 @@ def candidates(
     min_size, max_size, scale_step
         See :func:`pyramid_scales`.
     stride : {1, 2}
-    coarse_margin : float, score units
+    coarse_margin : float, score units (default :data:`COARSE_MARGIN`)
     cascade : bool
         Scan with the model's prefilter (stride 2 only). Measured with the shipped model (see
-        BENCHMARKS.md): a little better on the synthetic face takes (recall 0.79 against 0.77,
-        fewer false positives), but *slower* on 640 x 480 frames (1.2 s against 0.8 s with the
-        rotations: the refinement of its many maxima costs more than the full maps it saves), and
-        it misses the face in skimage's astronaut photo: off by default.
+        BENCHMARKS.md, session 14): the bench frames' recall of the full scan at about 60 % of the
+        stride-2 scan's time, but it misses the face in skimage's astronaut photo (the prefilter
+        scores it under its threshold; only 1.5 units lower, where it is slower than the full
+        scan, finds it): off by default.
     angles : sequence of float, degrees
         In-plane rotations searched: the image is also scanned rotated about its centre by each
         angle (counter-clockwise), for heads rolled that way; boxes are mapped back (their
         centre rotated back, their size kept).
+    near : (boxes, near_threshold, centre_tol, size_tol), optional
+        Also every window near one of ``boxes`` ((M, 4) float, x, y, w, h pixels), scored
+        whatever the grid, down to ``near_threshold``: the local maxima among the windows whose
+        box centre is within ``centre_tol`` of a box's width of its centre and whose width is
+        within a factor ``size_tol`` of its width (what :func:`tracking.face.follow.follow_step`
+        looks for near a face it follows; :func:`tracking.face.follow.follow_faces` scans the
+        rest of the frame at the threshold only).
 
     Returns
     -------
@@ -504,6 +543,14 @@ def candidates(
         raise InputError("image: contains NaN or infinite values; give a finite image")
     H, W = grey.shape
     centre = ((W - 1) / 2.0, (H - 1) / 2.0)
+    if near is not None:
+        nb, nthr, ctol, stol = near
+        nb = np.asarray(nb, dtype=np.float64).reshape(-1, 4)
+        if not (np.all(np.isfinite(nb)) and np.all(nb[:, 2] > 0) and math.isfinite(float(nthr)) and ctol > 0
+                and stol >= 1):
+            raise InputError("near: expected finite boxes of positive width, a finite threshold, centre_tol > 0 "
+                             "and size_tol >= 1")
+        near_c = nb[:, :2] + nb[:, 2:] / 2 - 0.5  # pixel-centre coordinates of the box centres
     out_b, out_s = [], []
     for a in angles:
         a = float(a)
@@ -513,8 +560,12 @@ def candidates(
         if a != 0.0:
             M = cv2.getRotationMatrix2D(centre, a, 1.0)
             g = cv2.warpAffine(grey, M, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        near_a = None
+        if near is not None and len(nb):
+            c = near_c if a == 0.0 else near_c @ M[:, :2].T + M[:, 2]  # where the boxes are in the rotated image
+            near_a = (c + 0.5, nb[:, 2], float(nthr), float(ctol), float(stol))
         b, sc = _candidates_upright(g, model, threshold, min_size, max_size, scale_step, stride, coarse_margin,
-                                    cascade)
+                                    cascade, near_a)
         if a != 0.0 and len(b):
             Mi = cv2.getRotationMatrix2D(centre, -a, 1.0)
             c = b[:, :2] + b[:, 2:] / 2 - 0.5  # pixel-centre coordinates of the box centres
@@ -561,8 +612,55 @@ def _prefiltered(model: EigenfaceModel, level: np.ndarray):
     return _refine(model, level.astype(np.float64), 2 * rr, 2 * cc, 3)
 
 
-def _candidates_upright(grey, model, threshold, min_size, max_size, scale_step, stride, coarse_margin, cascade):
-    """:func:`candidates` without rotations."""
+def _near_level(model: EigenfaceModel, level: np.ndarray, sx: float, sy: float, near: tuple):
+    """The local-maximum windows of a level near the given boxes (see :func:`candidates`' ``near``):
+    rows, columns and scores of those at or above its threshold, every window there scored.
+
+    ``near`` is (centres (M, 2) box-convention x, y in the scanned image's pixels, widths (M,),
+    threshold, centre_tol, size_tol); ``sx``, ``sy``: image pixels per level pixel.
+    """
+    centres, widths, thr, ctol, stol = near
+    h, w = model.patch_shape
+    lh, lw = level.shape
+    bw = w * sx
+    sel = (bw >= widths / stol * (1 - 1e-9)) & (bw <= widths * stol * (1 + 1e-9))
+    empty = (np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros(0))
+    if not sel.any():
+        return empty
+    found = {}
+    I = None
+    for (X, Y), bwid in zip(centres[sel], widths[sel]):
+        rad = ctol * bwid
+        # window (r, c) has its box centre at (c sx + w sx / 2, r sy + h sy / 2); one window more
+        # each side, so that every window within reach has all its neighbours scored
+        c0 = max(int(math.floor((X - rad) / sx - w / 2)) - 1, 0)
+        c1 = min(int(math.ceil((X + rad) / sx - w / 2)) + 1, lw - w)
+        r0 = max(int(math.floor((Y - rad) / sy - h / 2)) - 1, 0)
+        r1 = min(int(math.ceil((Y + rad) / sy - h / 2)) + 1, lh - h)
+        if c0 > c1 or r0 > r1:
+            continue
+        if I is None:
+            I = _centred(model, level)
+            Lw = None if model.laplacian is None else laplacian(I[None])[0]
+        rr, cc = np.mgrid[r0 : r1 + 1, c0 : c1 + 1]
+        sc = np.empty(rr.size)
+        fr, fc = rr.ravel(), cc.ravel()
+        for i in range(0, len(fr), 4096):
+            stats = _stats_from_raw(model, *_raw_at(model, I, fr[i : i + 4096], fc[i : i + 4096], Lw))
+            sc[i : i + 4096] = _score_from_stats(model, *stats)
+        lr, lc = _local_maxima(sc.reshape(rr.shape), thr)
+        for a, b_ in zip(lr, lc):
+            found[(r0 + int(a), c0 + int(b_))] = float(sc.reshape(rr.shape)[a, b_])
+    if not found:
+        return empty
+    keys = list(found)
+    return (np.array([k[0] for k in keys], np.intp), np.array([k[1] for k in keys], np.intp),
+            np.array([found[k] for k in keys]))
+
+
+def _candidates_upright(grey, model, threshold, min_size, max_size, scale_step, stride, coarse_margin, cascade,
+                        near=None):
+    """:func:`candidates` without rotations (``near`` with centres in this image, see :func:`_near_level`)."""
     if int(stride) not in (1, 2):
         raise InputError(f"stride: expected 1 or 2, got {stride}")
     stride = int(stride)
@@ -581,14 +679,21 @@ def _candidates_upright(grey, model, threshold, min_size, max_size, scale_step, 
         else:
             sm = score_map(model, level, stride=stride)
             r, c = _local_maxima(sm, threshold - coarse_margin)
-            if len(r) == 0:
-                continue
-            r, c, sc = _refine(model, level.astype(np.float64), r * stride, c * stride, stride)
+            if len(r):
+                r, c, sc = _refine(model, level.astype(np.float64), r * stride, c * stride, stride)
+            else:
+                sc = np.zeros(0)
         keep = sc >= threshold
         r, c, sc = r[keep], c[keep], sc[keep]
+        sx, sy = W / lw, H / lh  # image pixels per level pixel
+        if near is not None:
+            nr, nc, ns = _near_level(model, level, sx, sy, near)
+            if len(nr):  # the windows near the boxes, less those the scan already has
+                seen = set(zip(r.tolist(), c.tolist()))
+                new = np.array([(a, b_) not in seen for a, b_ in zip(nr.tolist(), nc.tolist())], bool)
+                r, c, sc = np.concatenate([r, nr[new]]), np.concatenate([c, nc[new]]), np.concatenate([sc, ns[new]])
         if len(r) == 0:
             continue
-        sx, sy = W / lw, H / lh  # image pixels per level pixel
         b = np.stack([c * sx, r * sy, np.full(len(r), w * sx), np.full(len(r), h * sy)], axis=1)
         boxes.append(b)
         scores.append(sc)
@@ -740,12 +845,11 @@ def detect(
     max_detections : int, optional
         Keep at most this many (the best).
     stride : {1, 2}, optional
-        Grid of the first pass (see :func:`candidates`). Default 1 (every window, FFT
-        correlations: what the threshold was calibrated on) or 2 with ``cascade``. The coarse
-        grid of 2 with refinement loses faces whose best window is off its grid (measured on
-        the issue's synthetic face takes with session 4's model: recall 0.76 against 0.82, 0.011
-        against 0.017 false positives per frame) and is slower on their 320 x 240 frames; on
-        640 x 480 frames it is about 2.3x faster (BENCHMARKS.md).
+        Grid of the first pass (see :func:`candidates`). Default 2: a stride-2 grid scored by
+        direct convolutions, its local maxima down to :data:`COARSE_MARGIN` under the threshold
+        refined to the best window within a pixel (the windows the every-window scan finds, at
+        about a third of its time on 640 x 480 frames; BENCHMARKS.md). 1: every window (FFT
+        correlations, what the threshold is calibrated on).
     angles : sequence of float, degrees
         In-plane rotations searched (see :func:`candidates`); the shipped model's threshold is
         calibrated with the default :data:`DEFAULT_ANGLES`, and ``(0,)`` is three times faster.
@@ -770,7 +874,7 @@ def detect(
     if math.isnan(thr):
         raise InputError("detect: the model has no calibrated threshold; pass threshold= or calibrate the model")
     if stride is None:
-        stride = 2 if cascade else 1
+        stride = 2
     boxes, scores = candidates(grey, model, thr, min_size=min_size, max_size=max_size, scale_step=scale_step, stride=stride,
                                angles=angles, cascade=cascade)
     keep = non_max_suppression(boxes, scores, iou=nms_iou)

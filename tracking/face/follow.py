@@ -193,7 +193,7 @@ def follow_faces(
     max_size: float | None = None,
     scale_step: float = 1.15,
     nms_iou: float = 0.3,
-    stride: int = 1,
+    stride: int | None = None,
     angles: Sequence[float] = DEFAULT_ANGLES,
 ) -> Iterator[list[Detection]]:
     """The faces of each frame of one video, kept through frames where they score low.
@@ -211,8 +211,14 @@ def follow_faces(
         :func:`~tracking.face.detect.detect` gives it.
     max_tracked_frames, max_missed_frames, min_hits, centre_tol, size_tol
         See :func:`follow_step`.
-    min_size, max_size, scale_step, nms_iou, stride, angles
+    min_size, max_size, scale_step, nms_iou, angles
         As :func:`~tracking.face.detect.detect`.
+    stride : {1, 2}, optional
+        As :func:`~tracking.face.detect.detect` (default 2). With 2, a frame with faces
+        followed is scanned on the grid at the threshold and, near each of them, every window
+        down to the track threshold (:func:`~tracking.face.detect.candidates`' ``near``); with 1
+        every window of the frame down to the track threshold. The windows near a face are the
+        same either way.
 
     Yields
     ------
@@ -237,12 +243,18 @@ def follow_faces(
     if not (centre_tol > 0 and size_tol >= 1):
         raise InputError(f"centre_tol, size_tol: expected > 0 and >= 1, got {centre_tol}, {size_tol}")
     if stride is None:
-        stride = 1
+        stride = 2  # as detect's default
     scan = dict(min_size=min_size, max_size=max_size, scale_step=scale_step, stride=stride, angles=angles)
     tracks: list = []
     for frame in frames:
-        live = any(t.age < max_tracked_frames and t.hits >= min_hits for t in tracks)
-        boxes, scores = candidates(as_grey(frame, name="frame"), model, lo if live else thr, **scan)
+        live = [t.box for t in tracks if t.age < max_tracked_frames and t.hits >= min_hits]
+        grey = as_grey(frame, name="frame")
+        if not live:
+            boxes, scores = candidates(grey, model, thr, **scan)
+        elif stride == 1:  # every window anyway: all those down to the track threshold
+            boxes, scores = candidates(grey, model, lo, **scan)
+        else:  # the grid at the threshold, and every window near the faces followed down to the track threshold
+            boxes, scores = candidates(grey, model, thr, near=(np.array(live), lo, centre_tol, size_tol), **scan)
         dets, tracks = follow_step(tracks, boxes, scores, threshold=thr, track_threshold=lo,
                                    max_tracked_frames=int(max_tracked_frames), max_missed_frames=int(max_missed_frames),
                                    min_hits=int(min_hits), centre_tol=centre_tol,

@@ -116,6 +116,33 @@ def test_window_stats_at_chosen_windows_are_those_of_the_whole_image(small_model
             window_stats_at(small_model, img, rr, cc)
 
 
+def test_near_windows_are_those_of_the_every_window_scan_near_the_boxes(small_model):
+    """``candidates(near=...)``: every window near a followed face scored down to a low threshold,
+    whatever the grid: the local maxima there are the every-window scan's, rolls included."""
+    from tracking.face.follow import _near
+
+    rng = np.random.default_rng(4)
+    img = cv2.GaussianBlur(rng.random((120, 160)).astype(np.float32), (0, 0), 2) * 0.5 + 0.25
+    img[31:81, 57:107] = cv2.resize(lfw_training_faces()[10].astype(np.float32), (50, 50), interpolation=cv2.INTER_CUBIC)
+    lo = -30.0
+    for box, angles in (((58.0, 30.0, 49.0, 49.0), (0.0,)), ((50.0, 38.0, 60.0, 58.0), (-10.0, 0.0, 10.0))):
+        B = np.array(box)
+        b1, s1 = candidates(img, small_model, lo, min_size=40, stride=1, angles=angles)
+        b2, s2 = candidates(img, small_model, np.inf, min_size=40, stride=2, angles=angles,
+                            near=(B[None], lo, 0.25, 1.25))
+        k1, k2 = _near(b1, B, 0.25, 1.25), _near(b2, B, 0.25, 1.25)
+        assert k1.sum() >= 3
+        o1, o2 = np.lexsort(b1[k1].T), np.lexsort(b2[k2].T)
+        assert np.allclose(b1[k1][o1], b2[k2][o2])
+        assert np.allclose(s1[k1][o1], s2[k2][o2], atol=1e-4)
+    # and with the threshold of a grid scan, the near windows come on top of its own
+    b3, s3 = candidates(img, small_model, s1.max() - 0.5, min_size=40, stride=2, angles=angles,
+                        near=(B[None], lo, 0.25, 1.25))
+    assert len(b3) >= k2.sum() and s3.max() == pytest.approx(s1.max(), abs=1e-4)
+    with pytest.raises(InputError, match="near"):
+        candidates(img, small_model, 0.0, near=(np.array([[0, 0, -1, 5]]), lo, 0.25, 1.25))
+
+
 def test_stride_two_finds_the_same_best_window(small_model):
     rng = np.random.default_rng(1)
     img = cv2.GaussianBlur(rng.random((120, 160)).astype(np.float32), (0, 0), 3) * 0.5 + 0.25
