@@ -14,7 +14,10 @@ frame on its own (``detect``, margin 0) and followed from frame to frame
 ``max_missed_frames``. A detection finds the face as in ``tests/markerless/test_face_takes.py``:
 centre within 10 % of the truth box's width, width 0.7-1.4 times the truth's. ``--offsets`` adds
 rows at thresholds above or below the model's (within the scan's depth); the last line names the
-settings chosen by the rule the shipped ones were (:data:`CHOOSE_ON`, :data:`CHOOSE_MAX_FP`).
+settings chosen by the rule the shipped ones were (:data:`CHOOSE_ON`, :data:`CHOOSE_MAX_FP`). ``--stride 2``
+scans on the grid as ``detect`` does by default (``--coarse-margin``); ``--live`` instead follows the faces of every
+take as ``follow_faces`` ships (which scans every window only near the faces it follows, so a dump cannot stand for
+it) and prints each set's recall and false positives.
 
 Not run by ``bench/run.py`` (a model evaluation, not a timing); not part of the tests.
 """
@@ -102,6 +105,49 @@ def scan(model_path: Path, root: Path, jobs: int = 1, **scan_kw) -> dict:
     return {"threshold": load_model(model_path).threshold, "takes": done}
 
 
+def _live_take(args) -> tuple[int, tuple[int, int, int]]:
+    """One take's ``(seed, (frames, found, false positives))`` with ``follow_faces`` as it ships
+    (a worker of :func:`live`)."""
+    model_path, folder, seed = args
+    from capture.frames import iter_frames
+    from capture.take import Take
+    from markerless.face_truth import truth_face_boxes
+    from tracking.face.detect import match_detections
+    from tracking.face.follow import follow_faces
+    from tracking.face.modelfile import load_model
+
+    model = load_model(model_path)
+    truth = truth_face_boxes(folder)
+    per_cam: dict = {}
+    for _, frames in iter_frames(Take.open(folder)):
+        for cam, img in frames.items():
+            per_cam.setdefault(cam, []).append(img)
+    n = found = fps = 0
+    for cam, imgs in per_cam.items():
+        for i, dets in enumerate(follow_faces(imgs, model)):
+            hit, fp = match_detections(np.array([d.box for d in dets]).reshape(-1, 4), truth[cam][i][None], centre_tol=0.10)
+            n, found, fps = n + 1, found + int(hit[0]), fps + int(fp.sum())
+    print(f"followed {folder.name}", file=sys.stderr, flush=True)
+    return seed, (n, found, fps)
+
+
+def live(model_path: Path, root: Path, jobs: int = 1) -> None:
+    """Print each set's recall and false positives per frame with the faces followed as
+    ``markerless detect faces VIDEO`` follows them (:func:`~tracking.face.follow.follow_faces`
+    with its defaults, every frame), ``jobs`` takes at a time."""
+    work = [(model_path, root / f"{preset}-{seed}", seed) for group in TAKES.values() for preset, seed, _ in group]
+    if jobs > 1:
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
+        with mp.get_context("spawn").Pool(jobs) as pool:
+            done = dict(pool.imap_unordered(_live_take, work))
+    else:
+        done = dict(map(_live_take, work))
+    for name, group in TAKES.items():
+        n, f, p = (sum(done[s][k] for _, s, _ in group) for k in range(3))
+        per = " ".join(f"{s}:{done[s][1]}/{done[s][0]}" for _, s, _ in group)
+        print(f"{name}: {n} frames, recall {f / n:.3f}, {p / n:.3f} false positives per frame ({per})", flush=True)
+
+
 def evaluate(dump: dict, margin: float, max_tracked: int = 10, max_missed: int = 0) -> dict:
     """Per set: (frames, found, false positives, {seed: recall}) at one track margin (0: every
     frame on its own) and the follower's frame limits."""
@@ -155,10 +201,18 @@ def main(argv=None) -> int:
                     help="processes: takes scanned and table rows computed at once (default: one per core)")
     ap.add_argument("--offsets", default="0", help="comma-separated offsets added to the model's threshold, score units "
                     "(each a set of the table's rows; write --offsets=-1.75,0 when the first is negative)")
-    ap.add_argument("--stride", type=int, default=None, help="the scan's first-pass grid (1 or 2; default: detect's)")
+    ap.add_argument("--stride", type=int, default=1, help="the scan's first pass: 1 every window (default), 2 the grid")
     ap.add_argument("--coarse-margin", type=float, default=None,
-                    help="with --stride 2: how far under the threshold grid maxima are refined (default: detect's)")
+                    help="with --stride 2: how far under the threshold grid maxima are refined (default "
+                         "tracking.face.detect.COARSE_MARGIN)")
+    ap.add_argument("--live", action="store_true",
+                    help="follow the faces of every take with follow_faces as it ships and print each set's figures "
+                         "(no dump, no table)")
     args = ap.parse_args(argv)
+    if args.live:
+        render(args.takes)
+        live(args.model, args.takes, max(int(args.jobs), 1))
+        return 0
     scan_kw = {k: v for k, v in (("stride", args.stride), ("coarse_margin", args.coarse_margin)) if v is not None}
     if args.dump is not None and args.dump.exists():
         dump = pickle.loads(args.dump.read_bytes())

@@ -192,8 +192,8 @@ def detect() -> None:
 @click.option("--max-frames", type=click.IntRange(min=1), help="Videos: stop after this many frames each.")
 @click.option("--every-window", is_flag=True,
               help="Score every window of the pyramid (FFT correlations) instead of a stride-2 grid whose "
-                   "maxima are refined: what the threshold is calibrated on, the same faces on our tests' "
-                   "takes, about 3x slower.")
+                   "maxima are refined: what the threshold is calibrated on, nearly the same faces on our "
+                   "tests' takes, about 2x slower.")
 @click.option("--no-track", is_flag=True,
               help="Videos: every frame on its own. By default a face found in two frames is kept in the next "
                    "ones (up to 20 frames after it last reached the threshold, and through a frame where it is "

@@ -453,6 +453,16 @@ def _local_maxima(s: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarr
     return r, c
 
 
+def _scores_at(model: EigenfaceModel, I: np.ndarray, Lw, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """(n,) float64 scores of chosen windows of a centred level (:func:`_centred`, its Laplacian
+    ``Lw`` or None), as :func:`score_map` gives them; 4096 windows at a time (bounded memory)."""
+    sc = np.empty(len(rows))
+    for i in range(0, len(rows), 4096):
+        stats = _stats_from_raw(model, *_raw_at(model, I, rows[i : i + 4096], cols[i : i + 4096], Lw))
+        sc[i : i + 4096] = _score_from_stats(model, *stats)
+    return sc
+
+
 def _refine(model: EigenfaceModel, level: np.ndarray, r: np.ndarray, c: np.ndarray, step: int):
     """The windows within ``step - 1`` pixels of coarse-grid candidates, scored like
     :func:`score_map` (:func:`window_stats_at`, each window once); the best of each candidate's."""
@@ -466,12 +476,7 @@ def _refine(model: EigenfaceModel, level: np.ndarray, r: np.ndarray, c: np.ndarr
     uniq, inv = np.unique(key, return_inverse=True)  # neighbouring candidates share windows
     I = _centred(model, level)
     Lw = None if model.laplacian is None else laplacian(I[None])[0]
-    sc = np.empty(len(uniq))
-    for i in range(0, len(uniq), 4096):  # bounded memory: 4096 windows at a time
-        u = uniq[i : i + 4096]
-        stats = _stats_from_raw(model, *_raw_at(model, I, u // (W - w + 1), u % (W - w + 1), Lw))
-        sc[i : i + 4096] = _score_from_stats(model, *stats)
-    sc = sc[inv].reshape(rr.shape)
+    sc = _scores_at(model, I, Lw, uniq // (W - w + 1), uniq % (W - w + 1))[inv].reshape(rr.shape)
     best = np.argmax(sc, axis=1)
     k = np.arange(len(r))
     return rr[k, best], cc[k, best], sc[k, best]
@@ -643,14 +648,10 @@ def _near_level(model: EigenfaceModel, level: np.ndarray, sx: float, sy: float, 
             I = _centred(model, level)
             Lw = None if model.laplacian is None else laplacian(I[None])[0]
         rr, cc = np.mgrid[r0 : r1 + 1, c0 : c1 + 1]
-        sc = np.empty(rr.size)
-        fr, fc = rr.ravel(), cc.ravel()
-        for i in range(0, len(fr), 4096):
-            stats = _stats_from_raw(model, *_raw_at(model, I, fr[i : i + 4096], fc[i : i + 4096], Lw))
-            sc[i : i + 4096] = _score_from_stats(model, *stats)
-        lr, lc = _local_maxima(sc.reshape(rr.shape), thr)
+        sc = _scores_at(model, I, Lw, rr.ravel(), cc.ravel()).reshape(rr.shape)
+        lr, lc = _local_maxima(sc, thr)
         for a, b_ in zip(lr, lc):
-            found[(r0 + int(a), c0 + int(b_))] = float(sc.reshape(rr.shape)[a, b_])
+            found[(r0 + int(a), c0 + int(b_))] = float(sc[a, b_])
     if not found:
         return empty
     keys = list(found)
@@ -847,8 +848,9 @@ def detect(
     stride : {1, 2}, optional
         Grid of the first pass (see :func:`candidates`). Default 2: a stride-2 grid scored by
         direct convolutions, its local maxima down to :data:`COARSE_MARGIN` under the threshold
-        refined to the best window within a pixel (the windows the every-window scan finds, at
-        about a third of its time on 640 x 480 frames; BENCHMARKS.md). 1: every window (FFT
+        refined to the best window within a pixel: nearly the windows the every-window scan
+        finds (the issue-bar face takes every frame alone: 298 of 360 faces against 300), in
+        about half its time on 640 x 480 frames (BENCHMARKS.md, session 14). 1: every window (FFT
         correlations, what the threshold is calibrated on).
     angles : sequence of float, degrees
         In-plane rotations searched (see :func:`candidates`); the shipped model's threshold is
