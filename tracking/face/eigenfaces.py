@@ -650,7 +650,6 @@ class EigenfaceModel:
         """
         shape = np.shape(r)
         n = int(np.prod(shape, dtype=np.int64))
-        K = y.shape[0]
         flat = [None if a is None else np.reshape(a, (a.shape[0], n) if a.ndim > len(shape) else (n,))
                 for a in (y, r, yl, rl, e)]
         wts = self.weights
@@ -694,42 +693,37 @@ class EigenfaceModel:
         -------
         out (unclipped features; NaN columns where a statistic is NaN)
         """
-        K = y.shape[0]
-        out[:K] = y
-        out[:K] *= self._inv_sqrt_ev[0][:, None]
-        z = out[:K]
-        np.multiply(z, z, out=out[K : 2 * K])
-        k = 2 * K
-        with np.errstate(divide="ignore", invalid="ignore"):
-            lr = np.log(np.asarray(r, dtype=np.float64) / self.intensity.rho).astype(np.float32)
-        out[k] = lr
-        np.multiply(lr, lr, out=out[k + 1])
-        k += 2
-        I, J = self._cross_pairs(K)
-        if len(I):
-            np.multiply(z[I], z[J], out=out[k : k + len(I)])
-            k += len(I)
-        if self.laplacian is not None:
-            KL = yl.shape[0]
-            zl = out[k : k + KL]
-            zl[:] = yl
-            zl *= self._inv_sqrt_ev[1][:, None]
-            np.multiply(zl, zl, out=out[k + KL : k + 2 * KL])
-            k += 2 * KL
+        def logs(v, d):  # log(v / d) in float32; NaN stays NaN
             with np.errstate(divide="ignore", invalid="ignore"):
-                lrl = np.log(np.asarray(rl, dtype=np.float64) / self.laplacian.rho).astype(np.float32)
-                le = np.log(np.asarray(e, dtype=np.float64) / max(int(self._lap_mask.sum()), 1)).astype(np.float32)
-            out[k], out[k + 2] = lrl, le
-            np.multiply(lrl, lrl, out=out[k + 1])
-            np.multiply(le, le, out=out[k + 3])
-            k += 4
-            IL, JL = self._cross_pairs(KL)
-            if len(IL):
-                np.multiply(zl[IL], zl[JL], out=out[k : k + len(IL)])
-                k += len(IL)
+                return np.log(np.asarray(v, dtype=np.float64) / d).astype(np.float32)
+
+        k = self._space_block(out, 0, y, self._inv_sqrt_ev[0], [logs(r, self.intensity.rho)])
+        if self.laplacian is not None:
+            k = self._space_block(out, k, yl, self._inv_sqrt_ev[1],
+                                  [logs(rl, self.laplacian.rho), logs(e, max(int(self._lap_mask.sum()), 1))])
         if k != out.shape[0]:
             raise ShapeError(f"feature block: wrote {k} features, expected {out.shape[0]}")
         return out
+
+    def _space_block(self, out: np.ndarray, k: int, y, inv_sqrt_ev: np.ndarray, log_terms) -> int:
+        """One face space's rows of :meth:`_feature_block` from row ``k`` on: the whitened
+        coordinates ``z``, their squares, each log term and its square, the products ``z_i z_j``.
+        Returns the next row."""
+        n = y.shape[0]
+        z = out[k : k + n]
+        z[:] = y
+        z *= inv_sqrt_ev[:, None]
+        np.multiply(z, z, out=out[k + n : k + 2 * n])
+        k += 2 * n
+        for lv in log_terms:
+            out[k] = lv
+            np.multiply(lv, lv, out=out[k + 1])
+            k += 2
+        I, J = self._cross_pairs(n)
+        if len(I):
+            np.multiply(z[I], z[J], out=out[k : k + len(I)])
+            k += len(I)
+        return k
 
     def _cross_pairs(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Index pairs (i, j), i < j < min(C, k), in :func:`_iter_cross`'s order."""
