@@ -38,7 +38,7 @@ between them). Higher is more face-like. Crops whose detrended RMS is below ``mi
 Because normalisation is a projection and a scale, and the Laplacian is linear, every feature of
 *every* window of an image follows from correlations of the image (and of its Laplacian) with fixed
 kernels -- the eigenfaces, the mean faces, two ramps -- and three box sums:
-:func:`tracking.face.detect.score_map` computes them all at once (FFTs, or direct convolutions on a
+:func:`tracking.face.windows.score_map` computes them all at once (FFTs, or direct convolutions on a
 coarse grid), no loop over windows, and agrees with :meth:`EigenfaceModel.score` on every window;
 :func:`tracking.face.detect.detect` scans a pyramid of such maps. The learned score may also use
 products of the leading whitened coordinates (:attr:`EigenfaceModel.cross_components`), which
@@ -639,7 +639,7 @@ class EigenfaceModel:
 
     def _score_stats(self, y, r, yl, rl, e, *, chunk: int = 8192) -> np.ndarray:
         """The learned score from window statistics (:meth:`_stats`, or a frame's from
-        :func:`tracking.face.detect.window_stats`; any common trailing shape).
+        :func:`tracking.face.windows.window_stats`; any common trailing shape).
 
         The same score as :meth:`_combine` of the :meth:`_features` then the verifier's
         ``rescore`` (to float32 rounding, about 1e-5 score units), computed ``chunk`` windows at

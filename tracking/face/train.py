@@ -38,8 +38,8 @@ from tracking.face.detect import (
     match_detections,
     non_max_suppression,
     pyramid_levels,
-    window_stats,
 )
+from tracking.face.windows import window_stats
 from tracking.face.crops import (  # noqa: F401  (re-exported: the crop geometry's old home)
     CROP_LANDMARKS,
     FACE_MASK_AXES,

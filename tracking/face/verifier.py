@@ -14,7 +14,7 @@ the face-free windows that pass the gate (:func:`fit_verifier`):
 so a window rejected by the first stage always ranks below any it passes, the score is still
 "higher is more face-like", and detection's local maxima, non-maximum suppression and threshold
 calibration work on it unchanged. The features of every window still come from correlations
-(:func:`tracking.face.detect.window_stats`); the network's output is used for the gated windows
+(:func:`tracking.face.windows.window_stats`); the network's output is used for the gated windows
 only, computed in float32 blocks of windows (no loop over windows), in numpy
 (:meth:`~tracking.face.eigenfaces.EigenfaceModel._score_stats`: a block's gated columns are
 gathered when they are a quarter or less of it, else the network runs on every column, which costs
