@@ -23,6 +23,7 @@ third of the way down, mouth about 70 %, see :data:`tracking.face.train.CROP_LAN
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -31,9 +32,9 @@ import cv2
 import numpy as np
 
 from capture.errors import InputError, ShapeError
-from tracking.face.eigenfaces import EigenfaceModel, as_grey, laplacian, load_default
+from tracking.face.eigenfaces import EigenfaceModel, as_grey, load_default
 from tracking.face.windows import (  # noqa: F401  (window_stats and window_stats_at re-exported: their old home)
-    _centred,
+    _prepared,
     _scores_at,
     score_map,
     window_stats,
@@ -179,7 +180,7 @@ def _local_maxima(s: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarr
     return r, c
 
 
-def _refine(model: EigenfaceModel, level: np.ndarray, r: np.ndarray, c: np.ndarray, step: int):
+def _refine(model: EigenfaceModel, level: np.ndarray, r: np.ndarray, c: np.ndarray, step: int, prepared=None):
     """The windows within ``step - 1`` pixels of coarse-grid candidates, scored like
     :func:`score_map` (:func:`window_stats_at`, each window once); the best of each candidate's."""
     h, w = model.patch_shape
@@ -190,9 +191,8 @@ def _refine(model: EigenfaceModel, level: np.ndarray, r: np.ndarray, c: np.ndarr
     cc = np.clip(c[:, None] + dc.ravel()[None], 0, W - w)
     key = rr.ravel() * (W - w + 1) + cc.ravel()
     uniq, inv = np.unique(key, return_inverse=True)  # neighbouring candidates share windows
-    I = _centred(model, level)
-    Lw = None if model.laplacian is None else laplacian(I[None])[0]
-    sc = _scores_at(model, I, Lw, uniq // (W - w + 1), uniq % (W - w + 1))[inv].reshape(rr.shape)
+    prepared = _prepared(model, level) if prepared is None else prepared()
+    sc = _scores_at(model, prepared, uniq // (W - w + 1), uniq % (W - w + 1))[inv].reshape(rr.shape)
     best = np.argmax(sc, axis=1)
     k = np.arange(len(r))
     return rr[k, best], cc[k, best], sc[k, best]
@@ -333,12 +333,13 @@ def _prefiltered(model: EigenfaceModel, level: np.ndarray):
     return _refine(model, level.astype(np.float64), 2 * rr, 2 * cc, 3)
 
 
-def _near_level(model: EigenfaceModel, level: np.ndarray, sx: float, sy: float, near: tuple):
+def _near_level(model: EigenfaceModel, level: np.ndarray, sx: float, sy: float, near: tuple, prepared):
     """The local-maximum windows of a level near the given boxes (see :func:`candidates`' ``near``):
     rows, columns and scores of those at or above its threshold, every window there scored.
 
     ``near`` is (centres (M, 2) box-convention x, y in the scanned image's pixels, widths (M,),
-    threshold, centre_tol, size_tol); ``sx``, ``sy``: image pixels per level pixel.
+    threshold, centre_tol, size_tol); ``sx``, ``sy``: image pixels per level pixel; ``prepared``:
+    a function giving :func:`~tracking.face.windows._prepared` of the level (computed once per level).
     """
     centres, widths, thr, ctol, stol = near
     h, w = model.patch_shape
@@ -349,7 +350,6 @@ def _near_level(model: EigenfaceModel, level: np.ndarray, sx: float, sy: float, 
     if not sel.any():
         return empty
     found = {}
-    I = None
     for (X, Y), bwid in zip(centres[sel], widths[sel]):
         rad = ctol * bwid
         # window (r, c) has its box centre at (c sx + w sx / 2, r sy + h sy / 2); one window more
@@ -360,11 +360,8 @@ def _near_level(model: EigenfaceModel, level: np.ndarray, sx: float, sy: float, 
         r1 = min(int(math.ceil((Y + rad) / sy - h / 2)) + 1, lh - h)
         if c0 > c1 or r0 > r1:
             continue
-        if I is None:
-            I = _centred(model, level)
-            Lw = None if model.laplacian is None else laplacian(I[None])[0]
         rr, cc = np.mgrid[r0 : r1 + 1, c0 : c1 + 1]
-        sc = _scores_at(model, I, Lw, rr.ravel(), cc.ravel()).reshape(rr.shape)
+        sc = _scores_at(model, prepared(), rr.ravel(), cc.ravel()).reshape(rr.shape)
         lr, lc = _local_maxima(sc, thr)
         for a, b_ in zip(lr, lc):
             found[(r0 + int(a), c0 + int(b_))] = float(sc[a, b_])
@@ -386,6 +383,7 @@ def _candidates_upright(grey, model, threshold, min_size, max_size, scale_step, 
     boxes, scores = [], []
     for level in pyramid_levels(grey, model.patch_shape, min_size=min_size, max_size=max_size, scale_step=scale_step):
         lh, lw = level.shape
+        prepared = functools.cache(lambda level=level: _prepared(model, level))  # once per level, when needed
         found = _prefiltered(model, level) if cascade and stride == 2 else None
         if found is not None:
             r, c, sc = found
@@ -397,14 +395,14 @@ def _candidates_upright(grey, model, threshold, min_size, max_size, scale_step, 
             sm = score_map(model, level, stride=stride)
             r, c = _local_maxima(sm, threshold - coarse_margin)
             if len(r):
-                r, c, sc = _refine(model, level.astype(np.float64), r * stride, c * stride, stride)
+                r, c, sc = _refine(model, level, r * stride, c * stride, stride, prepared)
             else:
                 sc = np.zeros(0)
         keep = sc >= threshold
         r, c, sc = r[keep], c[keep], sc[keep]
         sx, sy = W / lw, H / lh  # image pixels per level pixel
         if near is not None:
-            nr, nc, ns = _near_level(model, level, sx, sy, near)
+            nr, nc, ns = _near_level(model, level, sx, sy, near, prepared)
             if len(nr):  # the windows near the boxes, less those the scan already has
                 seen = set(zip(r.tolist(), c.tolist()))
                 new = np.array([(a, b_) not in seen for a, b_ in zip(nr.tolist(), nc.tolist())], bool)

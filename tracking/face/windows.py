@@ -182,6 +182,13 @@ def _centred(model: EigenfaceModel, image) -> np.ndarray:
     return I - I.mean()
 
 
+def _prepared(model: EigenfaceModel, level: np.ndarray) -> tuple:
+    """``(I, Lw)`` for :func:`_scores_at`: the level centred (:func:`_centred`) and its Laplacian
+    (None without a Laplacian space)."""
+    I = _centred(model, np.asarray(level, dtype=np.float64))
+    return I, (None if model.laplacian is None else laplacian(I[None])[0])
+
+
 def _raw_at(model: EigenfaceModel, I: np.ndarray, rows: np.ndarray, cols: np.ndarray, Lw: np.ndarray | None = None) -> tuple:
     """The correlations of :func:`_raw_fft` at chosen windows only: the windows gathered, then
     matrix products (float32 for the face spaces, float64 for the nuisance basis and the masks
@@ -297,9 +304,10 @@ def _score_from_stats(model: EigenfaceModel, y, r, yl, rl, e, ok) -> np.ndarray:
     return s
 
 
-def _scores_at(model: EigenfaceModel, I: np.ndarray, Lw, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-    """(n,) float64 scores of chosen windows of a centred level (:func:`_centred`, its Laplacian
-    ``Lw`` or None), as :func:`score_map` gives them; 4096 windows at a time (bounded memory)."""
+def _scores_at(model: EigenfaceModel, prepared: tuple, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """(n,) float64 scores of chosen windows of a level (``prepared``: :func:`_prepared` of it),
+    as :func:`score_map` gives them; 4096 windows at a time (bounded memory)."""
+    I, Lw = prepared
     sc = np.empty(len(rows))
     for i in range(0, len(rows), 4096):
         stats = _stats_from_raw(model, *_raw_at(model, I, rows[i : i + 4096], cols[i : i + 4096], Lw))
