@@ -1,8 +1,10 @@
 """Eigenfaces against OpenCV: detection (time, recall, false positives) and identification.
 
-Detection: the shipped eigenface model (tracking.face.detect.detect as it runs by default: a
-stride-2 grid, its maxima refined, with its in-plane rotations, and upright only; every window
-scored, detect(stride=1); and with its prefilter, detect(cascade=True)) and OpenCV's
+Detection: the shipped eigenface model (tracking.face.detect.detect as it runs by default: its
+shipped MB-LBP first stage scanning the image, the model verifying the windows near its hits at
+each of its in-plane rotations, and upright only; the stride-2 grid, its maxima refined,
+detect(stride=2); every window scored, detect(stride=1); and with its prefilter,
+detect(cascade=True)) and OpenCV's
 haarcascade_frontalface_default (scaleFactor 1.1, minNeighbors 5), both with a 40 px minimum
 face, on the same 640 x 480 synthetic frames (a rendered Candide head of 60-200 px over a "room"
 or a cluttered background, plus frames without a head). A detection finds the head when its
@@ -70,6 +72,9 @@ def detection_rows() -> list[dict]:
     def ours_upright(img):
         return [d.box for d in detect(img, model, min_size=40, angles=(0.0,))]
 
+    def ours_grid(img):
+        return [d.box for d in detect(img, model, min_size=40, stride=2)]
+
     def ours_every_window(img):
         return [d.box for d in detect(img, model, min_size=40, stride=1)]
 
@@ -85,7 +90,9 @@ def detection_rows() -> list[dict]:
 
     rows = []
     for bg, (heads, empty) in frames.items():
-        detectors = [("eigenfaces (ours, rolls -10/0/10 deg)", ours), ("eigenfaces (ours, upright only)", ours_upright),
+        detectors = [("eigenfaces (ours: first stage, rolls -10/0/10 deg)", ours),
+                     ("eigenfaces (ours: first stage, upright only)", ours_upright),
+                     ("eigenfaces, stride-2 grid (rolls)", ours_grid),
                      ("eigenfaces, every window (rolls)", ours_every_window)]
         if model.prefilter is not None:
             detectors += [("eigenfaces, cascade (rolls -10/0/10 deg)", ours_cascade),

@@ -77,6 +77,11 @@ def _scan_take(args) -> tuple[int, dict]:
     from tracking.face.modelfile import load_model
 
     model = load_model(model_path)
+    kw = {}
+    if first_stage is not None:
+        from tracking.face.cascade import load_cascade
+
+        kw["first_stage"] = None if first_stage == "none" else load_cascade(first_stage)
     truth = truth_face_boxes(folder)
     rows: dict = {}
     for i, frames in iter_frames(Take.open(folder)):
@@ -108,7 +113,7 @@ def scan(model_path: Path, root: Path, jobs: int = 1, **scan_kw) -> dict:
 def _live_take(args) -> tuple[int, tuple[int, int, int]]:
     """One take's ``(seed, (frames, found, false positives))`` with ``follow_faces`` as it ships
     (a worker of :func:`live`)."""
-    model_path, folder, seed = args
+    model_path, folder, seed, first_stage = args
     from capture.frames import iter_frames
     from capture.take import Take
     from markerless.face_truth import truth_face_boxes
@@ -117,6 +122,11 @@ def _live_take(args) -> tuple[int, tuple[int, int, int]]:
     from tracking.face.modelfile import load_model
 
     model = load_model(model_path)
+    kw = {}
+    if first_stage is not None:
+        from tracking.face.cascade import load_cascade
+
+        kw["first_stage"] = None if first_stage == "none" else load_cascade(first_stage)
     truth = truth_face_boxes(folder)
     per_cam: dict = {}
     for _, frames in iter_frames(Take.open(folder)):
@@ -124,18 +134,19 @@ def _live_take(args) -> tuple[int, tuple[int, int, int]]:
             per_cam.setdefault(cam, []).append(img)
     n = found = fps = 0
     for cam, imgs in per_cam.items():
-        for i, dets in enumerate(follow_faces(imgs, model)):
+        for i, dets in enumerate(follow_faces(imgs, model, **kw)):
             hit, fp = match_detections(np.array([d.box for d in dets]).reshape(-1, 4), truth[cam][i][None], centre_tol=0.10)
             n, found, fps = n + 1, found + int(hit[0]), fps + int(fp.sum())
     print(f"followed {folder.name}", file=sys.stderr, flush=True)
     return seed, (n, found, fps)
 
 
-def live(model_path: Path, root: Path, jobs: int = 1) -> None:
+def live(model_path: Path, root: Path, jobs: int = 1, first_stage: str | None = None) -> None:
     """Print each set's recall and false positives per frame with the faces followed as
     ``markerless detect faces VIDEO`` follows them (:func:`~tracking.face.follow.follow_faces`
-    with its defaults, every frame), ``jobs`` takes at a time."""
-    work = [(model_path, root / f"{preset}-{seed}", seed) for group in TAKES.values() for preset, seed, _ in group]
+    with its defaults, every frame), ``jobs`` takes at a time; ``first_stage``: a cascade file
+    to scan with (``"none"``: no first stage), default as ``follow_faces`` ships."""
+    work = [(model_path, root / f"{preset}-{seed}", seed, first_stage) for group in TAKES.values() for preset, seed, _ in group]
     if jobs > 1:
         os.environ.setdefault("OMP_NUM_THREADS", "1")
         with mp.get_context("spawn").Pool(jobs) as pool:
@@ -208,10 +219,12 @@ def main(argv=None) -> int:
     ap.add_argument("--live", action="store_true",
                     help="follow the faces of every take with follow_faces as it ships and print each set's figures "
                          "(no dump, no table)")
+    ap.add_argument("--first-stage", help="with --live: the first-stage cascade (.xml) follow_faces scans with, or "
+                    "'none' for none (default: as it ships)")
     args = ap.parse_args(argv)
     if args.live:
         render(args.takes)
-        live(args.model, args.takes, max(int(args.jobs), 1))
+        live(args.model, args.takes, max(int(args.jobs), 1), args.first_stage)
         return 0
     scan_kw = {k: v for k, v in (("stride", args.stride), ("coarse_margin", args.coarse_margin)) if v is not None}
     if args.dump is not None and args.dump.exists():

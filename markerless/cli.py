@@ -190,22 +190,26 @@ def detect() -> None:
 @click.option("--every", "frame_step", type=click.IntRange(min=1), default=1, show_default=True,
               help="Videos: use every N-th frame.")
 @click.option("--max-frames", type=click.IntRange(min=1), help="Videos: stop after this many frames each.")
-@click.option("--every-window", is_flag=True,
-              help="Score every window of the pyramid (FFT correlations) instead of a stride-2 grid whose "
-                   "maxima are refined: what the threshold is calibrated on, nearly the same faces on our "
-                   "tests' takes, about 2x slower.")
+@click.option("--scan", type=click.Choice(["first-stage", "grid", "every-window"]), default="first-stage",
+              show_default=True,
+              help="How windows are found: first-stage: the model's shipped MB-LBP cascade scans the image "
+                   "(OpenCV) and the eigenface score checks only the windows near its hits, at each roll (the "
+                   "fastest; falls back to grid for a model without one); grid: the score on a stride-2 grid "
+                   "whose maxima are refined; every-window: every window scored (FFT correlations), what the "
+                   "threshold is calibrated on, about 10x slower than first-stage.")
+@click.option("--every-window", is_flag=True, help="Short for --scan every-window.")
 @click.option("--no-track", is_flag=True,
               help="Videos: every frame on its own. By default a face found in two frames is kept in the next "
                    "ones (up to 20 frames after it last reached the threshold, and through a frame where it is "
                    "not seen) while a window near it scores above a lower threshold "
                    "(tracking.face.follow.TRACK_MARGIN under it); such detections are marked tracked.")
-def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, frame_step, max_frames, every_window,
-                 no_track) -> None:
+def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, frame_step, max_frames, scan,
+                 every_window, no_track) -> None:
     """Find faces in images or videos with the eigenface detector.
 
-    The windows of a scale pyramid are scored by their distance from and in the face space (one
-    correlation per eigenface, no loop over windows; a stride-2 grid first, its maxima refined to
-    the best window within a pixel, or every window), overlapping boxes are suppressed and the
+    The windows of a scale pyramid are scored by their distance from and in the face space (those
+    near the hits of a cheap first-stage cascade, or on a stride-2 grid refined to the best
+    window within a pixel, or every window by correlations), overlapping boxes are suppressed and the
     rest are kept when they reach the model's threshold (calibrated on face-free images when the
     model was built, plus a margin: a face is only started where it is clear). Boxes are x, y,
     width, height in pixels; a score is higher for more face-like windows. SOURCES are image
@@ -216,7 +220,22 @@ def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, fr
     from tracking.face.eigenfaces import EigenfaceModel, load_default
 
     model = EigenfaceModel.load(model_path) if model_path else load_default()
-    kwargs = {"min_size": min_size, "max_size": max_size, "threshold": threshold, "stride": 1 if every_window else 2}
+    if every_window:
+        scan = "every-window"
+    kwargs = {"min_size": min_size, "max_size": max_size, "threshold": threshold}
+    kwargs.update({"first-stage": {}, "grid": {"stride": 2}, "every-window": {"stride": 1}}[scan])
+    if scan == "first-stage" and model_path:
+        from tracking.face.cascade import first_stage_path, load_cascade
+        from tracking.face.modelfile import fingerprint
+
+        fs_path = first_stage_path(model_path)
+        if fs_path.is_file():
+            fs = load_cascade(fs_path)
+            if fs.info.get("model") == fingerprint(model):
+                kwargs["first_stage"] = fs
+            else:
+                click.echo(f"warning: {fs_path} was trained for another model; scanning the grid instead (rebuild it "
+                           "with `markerless train-eigenfaces --first-stage-only -o MODEL`)", err=True)
     results = []
     for res in iter_detect_files(sources, model, frame_step=frame_step, max_frames=max_frames, track=not no_track,
                                  progress=not as_json and sys.stderr.isatty(), **kwargs):
@@ -262,10 +281,17 @@ def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, fr
 @click.option("--no-verifier", is_flag=True,
               help="Leave out the score's second stage (a small network re-scoring the windows the linear score "
                    "passes; see tracking/face/verifier.py).")
+@click.option("--first-stage/--no-first-stage", "first_stage", default=True, show_default=True,
+              help="Also train the model's first-stage cascade (an MB-LBP cascade distilled from the model, which "
+                   "detection scans with first), written beside the model as <name>_first_stage.xml (about 20 "
+                   "more minutes).")
+@click.option("--first-stage-only", is_flag=True,
+              help="Train only the first-stage cascade of the model already at --output (default: the shipped one).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of the rendered data.")
 @click.option("--json", "as_json", is_flag=True, help="Print the training summary as JSON.")
 def train_eigenfaces(output, n_candide, n_identities, n_takes, n_dark_takes, n_calibration_takes,
-                     false_positives_per_frame, n_components, laplacian_components, no_verifier, seed, as_json) -> None:
+                     false_positives_per_frame, n_components, laplacian_components, no_verifier, first_stage,
+                     first_stage_only, seed, as_json) -> None:
     """Rebuild the eigenface model from its training data.
 
     Face spaces (SVD of contrast-normalised crops) from scikit-image's lfw_subset faces 0-69 and
@@ -274,17 +300,34 @@ def train_eigenfaces(output, n_candide, n_identities, n_takes, n_dark_takes, n_c
     detection threshold set on other face-free images for 0.05 false positives per 320 x 240
     frame (--false-positives). lfw_subset faces 70-99 and its 100 non-faces are never used:
     they are the evaluation split, scored at the end (ROC AUC). Takes about 50 minutes on two
-    cores and up to 20 GB of memory.
+    cores and up to 20 GB of memory. Then the first-stage cascade: MB-LBP features boosted
+    (stage by stage, negatives bootstrapped) to pass the windows the model accepts on the faces
+    of rendered frames at every roll it searches, and few others.
     """
-    from markerless.faces_training import train_default_model
+    from markerless.faces_training import train_default_model, train_first_stage
+    from tracking.face.cascade import first_stage_path
+    from tracking.face.eigenfaces import DEFAULT_MODEL_PATH, EigenfaceModel
 
-    if not as_json:
-        click.echo("rendering training faces and scenes, fitting the face spaces and weights (about 50 minutes) ...", err=True)
+    model_path = DEFAULT_MODEL_PATH if output is None else output
+    say = (lambda m: None) if as_json else (lambda m: click.echo(m, err=True))
+    if first_stage_only:
+        say(f"training the first stage of {model_path} (about 20 minutes) ...")
+        fs = train_first_stage(first_stage_path(model_path), EigenfaceModel.load(model_path), seed=seed, progress=say)
+        if as_json:
+            click.echo(json.dumps(fs, indent=1))
+        else:
+            click.echo(f"wrote {fs['path']}: {len(fs['stages'])} stages from {fs['positives']} positive windows")
+        return
+    say("rendering training faces and scenes, fitting the face spaces and weights (about 50 minutes) ...")
     summary = train_default_model(output, n_candide=n_candide, n_identities=n_identities, n_takes=n_takes,
                                   n_dark_takes=n_dark_takes, n_calibration_takes=n_calibration_takes,
                                   false_positives_per_frame=false_positives_per_frame, seed=seed,
                                   n_components=n_components, n_laplacian_components=laplacian_components,
                                   verifier=not no_verifier)
+    if first_stage:
+        say("training the first-stage cascade (about 20 minutes) ...")
+        summary["first_stage"] = train_first_stage(first_stage_path(summary["path"]), EigenfaceModel.load(summary["path"]),
+                                                   seed=seed, progress=say)
     if as_json:
         click.echo(json.dumps(summary, indent=1))
         return
@@ -292,6 +335,9 @@ def train_eigenfaces(output, n_candide, n_identities, n_takes, n_dark_takes, n_c
     click.echo(f"wrote {summary['path']}: {summary['n_components']} + {summary['n_laplacian_components']} eigenfaces "
                f"from {summary['n_training_faces']} crops, threshold {summary['threshold']:.3f}")
     click.echo(f"held-out lfw_subset (faces 70-99 vs 100 non-faces): ROC AUC {ev['auc']:.4f}")
+    if first_stage:
+        fs = summary["first_stage"]
+        click.echo(f"wrote {fs['path']}: {len(fs['stages'])} stages from {fs['positives']} positive windows")
 
 
 @cli.group(context_settings=CONTEXT)

@@ -91,12 +91,15 @@ def test_detect_faces_prints_boxes_and_json(tmp_path):
     assert [d["score"] for d in dets] == sorted((d["score"] for d in dets), reverse=True)
     text = _run("detect", "faces", str(img))
     assert text.returncode == 0 and f"{img}: {len(dets)} face" in text.stdout
-    # the default (stride-2 grid, refined) and --every-window find the astronaut's face (box 175.6,
-    # 62.2, 114.7 px), the same window with the same score to float32 rounding
+    # the default (the first-stage cascade, the windows near its hits verified), --scan grid
+    # (stride-2 grid, refined) and --every-window find the astronaut's face (box 175.6, 62.2,
+    # 114.7 px); the grid and every window the same window with the same score to float32 rounding
     every = json.loads(_run("detect", "faces", str(img), "--json", "--every-window").stdout)[0]["detections"]
-    for found in (dets, every):
+    grid = json.loads(_run("detect", "faces", str(img), "--json", "--scan", "grid").stdout)[0]["detections"]
+    for found in (dets, every, grid):
         assert any(np.allclose(d["box"], [175.6, 62.2, 114.7, 114.7], atol=15) for d in found), found
-    assert np.allclose(dets[0]["box"], every[0]["box"]) and abs(dets[0]["score"] - every[0]["score"]) < 1e-3
+    assert np.allclose(grid[0]["box"], every[0]["box"]) and abs(grid[0]["score"] - every[0]["score"]) < 1e-3
+    assert abs(dets[0]["score"] - every[0]["score"]) < 0.5  # the region's resampling phase, under a pixel
 
 
 def test_detect_faces_follows_faces_in_video_unless_no_track(tmp_path, fade_face):
@@ -176,13 +179,29 @@ def test_train_eigenfaces_passes_its_options_to_the_training(monkeypatch, tmp_pa
         return {"path": output, "n_components": 3, "n_laplacian_components": 0, "n_training_faces": 9,
                 "threshold": 0.5, "lfw_evaluation": {"auc": 0.9}}
 
+    def fake_first_stage(output, model, **kw):
+        got.update(first_stage_output=str(output), first_stage_model=model)
+        return {"path": str(output), "stages": [{}, {}], "positives": 5}
+
     monkeypatch.setattr(ft, "train_default_model", fake)
+    monkeypatch.setattr(ft, "train_first_stage", fake_first_stage)
     out = str(tmp_path / "m.npz")
     res = CliRunner().invoke(cli, ["train-eigenfaces", "-o", out, "--dark-takes", "3", "--calibration-takes", "7",
-                                   "--false-positives", "0.025", "--components", "3", "--laplacian-components", "0"])
+                                   "--false-positives", "0.025", "--components", "3", "--laplacian-components", "0",
+                                   "--no-first-stage"])
     assert res.exit_code == 0, res.output
     assert got["output"] == out and got["n_dark_takes"] == 3 and got["n_calibration_takes"] == 7
     assert got["false_positives_per_frame"] == 0.025 and got["n_components"] == 3 and got["verifier"] is True
+    assert "first_stage_output" not in got
+    # --first-stage-only trains the cascade of the model already there, written beside it
+    import shutil
+
+    from tracking.face.eigenfaces import DEFAULT_MODEL_PATH
+
+    shutil.copy(DEFAULT_MODEL_PATH, out)
+    res = CliRunner().invoke(cli, ["train-eigenfaces", "-o", out, "--first-stage-only"])
+    assert res.exit_code == 0, res.output
+    assert got["first_stage_output"] == str(tmp_path / "m_first_stage.xml") and got["first_stage_model"] is not None
     res = CliRunner().invoke(cli, ["train-eigenfaces", "--false-positives", "-1"])
     assert res.exit_code == 2 and "--false-positives" in res.output
     assert got["n_calibration_takes"] == 7  # the bad call trained nothing

@@ -5,11 +5,14 @@ model's ``h x w`` window, the windows of the level are scored at once (:func:`sc
 correlations of the image and of its Laplacian with the eigenfaces, the mean faces, the
 nuisance basis and the mask give every window's face-space coordinates, residuals and contrast;
 :mod:`tracking.face.eigenfaces` explains why that is exact), and the local maxima that reach the
-threshold become candidate boxes. By default (:func:`detect`) a grid of step 2 is scored first
-(direct convolutions) and its local maxima down to :data:`COARSE_MARGIN` under the threshold are
-refined to the best window within a pixel (:func:`window_stats_at`: those windows gathered);
-``stride=1`` scores every window (FFT correlations). Greedy non-maximum suppression across all
-levels keeps the best of overlapping boxes.
+threshold become candidate boxes. By default (:func:`detect`) the model's first-stage cascade
+(:mod:`tracking.face.cascade`, an MB-LBP cascade distilled from the model) scans the upright image
+in one OpenCV call and the model scores only the windows near its hits, at every roll
+(:mod:`tracking.face.staged`); without one (another model, or ``stride`` given) a grid of step 2
+is scored (direct convolutions) and its local maxima down to :data:`COARSE_MARGIN` under the
+threshold are refined to the best window within a pixel (:func:`window_stats_at`: those windows
+gathered); ``stride=1`` scores every window (FFT correlations). Greedy non-maximum suppression
+across all levels keeps the best of overlapping boxes.
 
 The threshold is the model's, calibrated when the model was built on face-free images (see
 :func:`tracking.face.train.calibrate_threshold`), unless one is given.
@@ -25,7 +28,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -33,6 +36,9 @@ import numpy as np
 
 from capture.errors import InputError, ShapeError
 from tracking.face.eigenfaces import EigenfaceModel, as_grey, load_default
+from tracking.face.cascade import LBPCascade
+from tracking.face.pyramid import _local_maxima, pyramid_levels, pyramid_scales
+from tracking.face.staged import resolve_first_stage, staged_candidates
 from tracking.face.windows import (  # noqa: F401  (window_stats and window_stats_at re-exported: their old home)
     _prepared,
     _scores_at,
@@ -106,80 +112,6 @@ class Detection:
         return d
 
 
-# ----------------------------------------------------------------------------------------------
-# the pyramid
-
-
-def pyramid_scales(
-    image_size: tuple[int, int],
-    patch_shape: tuple[int, int],
-    *,
-    min_size: float = 40.0,
-    max_size: float | None = None,
-    scale_step: float = 1.15,
-) -> list[float]:
-    """Shrink factors of the pyramid levels, largest first.
-
-    Parameters
-    ----------
-    image_size : (W, H) pixels
-    patch_shape : (h, w) of the model window
-    min_size, max_size : float, pixels
-        Smallest and largest face box width searched (default largest: the image's shorter side).
-    scale_step : float > 1
-        Ratio of face sizes between neighbouring levels.
-
-    Returns
-    -------
-    scales : list of float
-        Level ``k`` is the image resized by ``scales[k]``; a window there is a box of
-        ``patch_w / scales[k]`` pixels in the image.
-    """
-    W, H = (int(v) for v in image_size)
-    h, w = patch_shape
-    if not (scale_step > 1.0 and math.isfinite(scale_step)):
-        raise InputError(f"scale_step: expected a number > 1, got {scale_step}")
-    if not (min_size > 0 and math.isfinite(min_size)):
-        raise InputError(f"min_size: expected a positive number of pixels, got {min_size}")
-    biggest = min(float(W), H * w / h)  # the largest box whose window fits in the image
-    top = biggest if max_size is None else min(float(max_size), biggest)
-    out = []
-    size = float(min_size)
-    while size <= top * (1 + 1e-9):
-        out.append(w / size)
-        size *= scale_step
-    return out
-
-
-def pyramid_levels(grey: np.ndarray, patch_shape: tuple[int, int], *, min_size: float = 40.0,
-                   max_size: float | None = None, scale_step: float = 1.15) -> Iterator[np.ndarray]:
-    """The pyramid levels of a grey image, largest first (see :func:`pyramid_scales`).
-
-    Parameters
-    ----------
-    grey : (H, W) float grey image
-    patch_shape : (h, w) of the model window
-
-    Yields
-    ------
-    level : (H', W') float, the image shrunk by area averaging (the image itself at scale 1); a
-        window at level pixel (r, c) is the box ``(c W / W', r H / H', w W / W', h H / H')``
-    """
-    H, W = grey.shape
-    h, w = patch_shape
-    for s in pyramid_scales((W, H), patch_shape, min_size=min_size, max_size=max_size, scale_step=scale_step):
-        lw, lh = max(int(round(W * s)), w), max(int(round(H * s)), h)
-        yield grey if (lw, lh) == (W, H) else cv2.resize(grey, (lw, lh), interpolation=cv2.INTER_AREA)
-
-
-def _local_maxima(s: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray]:
-    """Rows and columns of 3 x 3 local maxima of a score map at or above threshold."""
-    f = np.where(np.isfinite(s), s, -np.inf).astype(np.float32)
-    dil = cv2.dilate(f, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=-np.inf)
-    r, c = np.nonzero((f >= threshold) & (f >= dil))
-    return r, c
-
-
 def _refine(model: EigenfaceModel, level: np.ndarray, r: np.ndarray, c: np.ndarray, step: int, prepared=None):
     """The windows within ``step - 1`` pixels of coarse-grid candidates, scored like
     :func:`score_map` (:func:`window_stats_at`, each window once); the best of each candidate's."""
@@ -211,6 +143,7 @@ def candidates(
     angles: Sequence[float] = (0.0,),
     cascade: bool = False,
     near: tuple | None = None,
+    first_stage: LBPCascade | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """All local-maximum windows of the pyramid that score at least ``threshold`` (before NMS).
 
@@ -251,12 +184,20 @@ def candidates(
         within a factor ``size_tol`` of its width (what :func:`tracking.face.follow.follow_step`
         looks for near a face it follows; :func:`tracking.face.follow.follow_faces` scans the
         rest of the frame at the threshold only).
+    first_stage : LBPCascade, optional
+        Scan with this MB-LBP cascade instead (:func:`tracking.face.staged.staged_candidates`:
+        one OpenCV scan of the upright image, the model scoring only the windows near its hits,
+        at every roll in ``angles``); ``stride``, ``coarse_margin`` and ``cascade`` are then
+        unused (``near`` still scores every window near its boxes). Its window must be the
+        model's.
 
     Returns
     -------
     boxes : (N, 4) float64, (x, y, w, h) pixels
     scores : (N,) float64
     """
+    if first_stage is not None and tuple(first_stage.window) != tuple(model.patch_shape):
+        raise InputError(f"first_stage: its window {first_stage.window} is not the model's {model.patch_shape}")
     if cascade and model.prefilter is None:
         raise InputError("cascade: this eigenface model has no prefilter; rebuild it with `markerless train-eigenfaces`")
     grey = as_grey(image, name="image")
@@ -273,6 +214,16 @@ def candidates(
                              "and size_tol >= 1")
         near_c = nb[:, :2] + nb[:, 2:] / 2 - 0.5  # pixel-centre coordinates of the box centres
     out_b, out_s = [], []
+    if first_stage is not None:
+        for a in angles:
+            if not math.isfinite(float(a)):
+                raise InputError(f"angles: expected finite degrees, got {a}")
+        b, sc = staged_candidates(grey, model, first_stage.opencv(), threshold, min_size=min_size, max_size=max_size,
+                                  scale_step=scale_step, angles=angles)
+        out_b.append(b)
+        out_s.append(sc)
+        if near is None:
+            return b, sc
     for a in angles:
         a = float(a)
         if not math.isfinite(a):
@@ -285,8 +236,10 @@ def candidates(
         if near is not None and len(nb):
             c = near_c if a == 0.0 else near_c @ M[:, :2].T + M[:, 2]  # where the boxes are in the rotated image
             near_a = (c + 0.5, nb[:, 2], float(nthr), float(ctol), float(stol))
+        if first_stage is not None and near_a is None:
+            continue  # the first stage has scanned this roll, and there is nothing near to score
         b, sc = _candidates_upright(g, model, threshold, min_size, max_size, scale_step, stride, coarse_margin,
-                                    cascade, near_a)
+                                    cascade, near_a, scan=first_stage is None)
         if a != 0.0 and len(b):
             Mi = cv2.getRotationMatrix2D(centre, -a, 1.0)
             c = b[:, :2] + b[:, 2:] / 2 - 0.5  # pixel-centre coordinates of the box centres
@@ -373,8 +326,9 @@ def _near_level(model: EigenfaceModel, level: np.ndarray, sx: float, sy: float, 
 
 
 def _candidates_upright(grey, model, threshold, min_size, max_size, scale_step, stride, coarse_margin, cascade,
-                        near=None):
-    """:func:`candidates` without rotations (``near`` with centres in this image, see :func:`_near_level`)."""
+                        near=None, scan=True):
+    """:func:`candidates` without rotations (``near`` with centres in this image, see :func:`_near_level`;
+    ``scan=False``: the near windows only)."""
     if int(stride) not in (1, 2):
         raise InputError(f"stride: expected 1 or 2, got {stride}")
     stride = int(stride)
@@ -384,8 +338,10 @@ def _candidates_upright(grey, model, threshold, min_size, max_size, scale_step, 
     for level in pyramid_levels(grey, model.patch_shape, min_size=min_size, max_size=max_size, scale_step=scale_step):
         lh, lw = level.shape
         prepared = functools.cache(lambda level=level: _prepared(model, level))  # once per level, when needed
-        found = _prefiltered(model, level) if cascade and stride == 2 else None
-        if found is not None:
+        found = _prefiltered(model, level) if cascade and stride == 2 and scan else None
+        if not scan:
+            r, c, sc = np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros(0)
+        elif found is not None:
             r, c, sc = found
         elif stride == 1:
             sm = score_map(model, level, stride=1)
@@ -540,6 +496,7 @@ def detect(
     stride: int | None = None,
     angles: Sequence[float] = DEFAULT_ANGLES,
     cascade: bool = False,
+    first_stage: LBPCascade | str | None = "auto",
 ) -> list[Detection]:
     """Find faces in an image.
 
@@ -560,7 +517,8 @@ def detect(
     max_detections : int, optional
         Keep at most this many (the best).
     stride : {1, 2}, optional
-        Grid of the first pass (see :func:`candidates`). Default 2: a stride-2 grid scored by
+        Grid of the first pass when there is no first stage (see :func:`candidates`); giving
+        it turns the ``"auto"`` first stage off. Default 2: a stride-2 grid scored by
         direct convolutions, its local maxima down to :data:`COARSE_MARGIN` under the threshold
         refined to the best window within a pixel: nearly the windows the every-window scan
         finds (the issue-bar face takes every frame alone: 298 of 360 faces against 300), in
@@ -571,6 +529,12 @@ def detect(
         calibrated with the default :data:`DEFAULT_ANGLES`, and ``(0,)`` is three times faster.
     cascade : bool
         Scan with the model's prefilter first (see :func:`candidates`).
+    first_stage : LBPCascade, "auto" or None
+        Scan with this MB-LBP cascade first (see :func:`candidates` and
+        :mod:`tracking.face.staged`). ``"auto"`` (the default): the shipped cascade
+        (:func:`tracking.face.cascade.load_default_first_stage`) when ``model`` is the one it
+        was trained on and neither ``stride`` nor ``cascade`` is given, else none. None: no
+        first stage.
 
     Returns
     -------
@@ -589,10 +553,13 @@ def detect(
     thr = model.threshold if threshold is None else float(threshold)
     if math.isnan(thr):
         raise InputError("detect: the model has no calibrated threshold; pass threshold= or calibrate the model")
+    if first_stage == "auto" and (stride is not None or cascade):
+        first_stage = None  # a scan asked for by name
+    first_stage = resolve_first_stage(first_stage, model)
     if stride is None:
         stride = 2
     boxes, scores = candidates(grey, model, thr, min_size=min_size, max_size=max_size, scale_step=scale_step, stride=stride,
-                               angles=angles, cascade=cascade)
+                               angles=angles, cascade=cascade, first_stage=first_stage)
     keep = non_max_suppression(boxes, scores, iou=nms_iou)
     if max_detections is not None:
         keep = keep[: int(max_detections)]

@@ -24,8 +24,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from capture.errors import InputError
+from tracking.face.cascade import LBPCascade
 from tracking.face.detect import DEFAULT_ANGLES, Detection, box_iou, candidates, non_max_suppression
 from tracking.face.eigenfaces import EigenfaceModel, as_grey, load_default
+from tracking.face.staged import resolve_first_stage
 
 __all__ = ["TRACK_MARGIN", "MAX_MISSED_FRAMES", "MAX_TRACKED_FRAMES", "Track", "follow_faces", "follow_step"]
 
@@ -195,6 +197,7 @@ def follow_faces(
     nms_iou: float = 0.3,
     stride: int | None = None,
     angles: Sequence[float] = DEFAULT_ANGLES,
+    first_stage: LBPCascade | str | None = "auto",
 ) -> Iterator[list[Detection]]:
     """The faces of each frame of one video, kept through frames where they score low.
 
@@ -219,6 +222,10 @@ def follow_faces(
         down to the track threshold (:func:`~tracking.face.detect.candidates`' ``near``); with 1
         every window of the frame down to the track threshold. The windows near a face are the
         same either way.
+    first_stage : LBPCascade, "auto" or None
+        Scan each frame with this cascade first, as :func:`~tracking.face.detect.detect` does
+        (``"auto"``, the default: the shipped one for the model it was trained on, unless
+        ``stride`` is given); near the faces followed every window is scored as with stride 2.
 
     Yields
     ------
@@ -242,16 +249,20 @@ def follow_faces(
                          f"more, got {max_tracked_frames}, {max_missed_frames}, {min_hits}")
     if not (centre_tol > 0 and size_tol >= 1):
         raise InputError(f"centre_tol, size_tol: expected > 0 and >= 1, got {centre_tol}, {size_tol}")
+    if first_stage == "auto" and stride is not None:
+        first_stage = None  # a scan asked for by name
+    first_stage = resolve_first_stage(first_stage, model)
     if stride is None:
         stride = 2  # as detect's default
-    scan = dict(min_size=min_size, max_size=max_size, scale_step=scale_step, stride=stride, angles=angles)
+    scan = dict(min_size=min_size, max_size=max_size, scale_step=scale_step, stride=stride, angles=angles,
+                first_stage=first_stage)
     tracks: list = []
     for frame in frames:
         live = [t.box for t in tracks if t.age < max_tracked_frames and t.hits >= min_hits]
         grey = as_grey(frame, name="frame")
         if not live:
             boxes, scores = candidates(grey, model, thr, **scan)
-        elif stride == 1:  # every window anyway: all those down to the track threshold
+        elif stride == 1 and first_stage is None:  # every window anyway: all those down to the track threshold
             boxes, scores = candidates(grey, model, lo, **scan)
         else:  # the grid at the threshold, and every window near the faces followed down to the track threshold
             boxes, scores = candidates(grey, model, thr, near=(np.array(live), lo, centre_tol, size_tol), **scan)

@@ -23,7 +23,7 @@ from capture.errors import FileFormatError, InputError, ShapeError
 from capture.jsonfile import atomic_path
 from tracking.face.eigenfaces import MODEL_FORMAT, MODEL_VERSION, EigenfaceModel, FaceSpace, FeatureWeights
 
-__all__ = ["save_model", "load_model", "PREFILTER_PREFIX"]
+__all__ = ["save_model", "load_model", "fingerprint", "PREFILTER_PREFIX"]
 
 PREFILTER_PREFIX = "prefilter/"
 _REQUIRED = ("patch_shape", "detrend", "min_std", "threshold", "info", "intensity_mean", "intensity_basis",
@@ -162,3 +162,16 @@ def load_model(path: str | os.PathLike) -> EigenfaceModel:
         raise
     except (InputError, ShapeError, ValueError, KeyError, TypeError) as e:
         raise FileFormatError(path, f"inconsistent model: {e}") from None
+
+
+def fingerprint(model: EigenfaceModel) -> str:
+    """16 hex digits identifying a model by its arrays and threshold (what a first-stage cascade
+    trained on it records, so that it is used with that model only)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for k, v in sorted(_arrays(model).items()):
+        if k != "info":
+            h.update(k.encode())
+            h.update(np.ascontiguousarray(v).tobytes())
+    return h.hexdigest()[:16]

@@ -191,12 +191,22 @@ def _prepared(model: EigenfaceModel, level: np.ndarray) -> tuple:
 
 def _raw_at(model: EigenfaceModel, I: np.ndarray, rows: np.ndarray, cols: np.ndarray, Lw: np.ndarray | None = None) -> tuple:
     """The correlations of :func:`_raw_fft` at chosen windows only: the windows gathered, then
-    matrix products (float32 for the face spaces, float64 for the nuisance basis and the masks
-    as there). Each output has a trailing axis of length n = len(rows). ``Lw``: the Laplacian
-    of ``I`` if already computed."""
+    :func:`_raw_windows`. ``Lw``: the Laplacian of ``I`` if already computed."""
     h, w = model.patch_shape
-    sp = model.intensity
     win = np.lib.stride_tricks.sliding_window_view(I, (h, w))[rows, cols].reshape(len(rows), h * w)
+    lwin = None
+    if model.laplacian is not None:
+        Lw = laplacian(I[None])[0] if Lw is None else Lw
+        lwin = np.lib.stride_tricks.sliding_window_view(Lw, (h - 2, w - 2))[rows, cols].reshape(len(rows), -1)
+    return _raw_windows(model, win, lwin)
+
+
+def _raw_windows(model: EigenfaceModel, win: np.ndarray, lwin: np.ndarray | None) -> tuple:
+    """The correlations of :func:`_raw_fft` of given windows by matrix products (float32 for the
+    face spaces, float64 for the nuisance basis and the masks, as there). ``win``: (n, h w)
+    windows of a centred level (:func:`_centred`); ``lwin``: (n, (h - 2)(w - 2)) the same windows
+    of its Laplacian (None without a Laplacian space). Each output has a trailing axis of length n."""
+    sp = model.intensity
     k32 = np.concatenate([sp.basis, sp.mean[None]]).astype(np.float32)
     c = k32 @ win.T.astype(np.float32)  # (K + 1, n)
     b = model._Q.T @ win.T  # (q, n)
@@ -204,12 +214,20 @@ def _raw_at(model: EigenfaceModel, I: np.ndarray, rows: np.ndarray, cols: np.nda
     if model.laplacian is None:
         return c, b, s2, None, None
     lp = model.laplacian
-    Lw = laplacian(I[None])[0] if Lw is None else Lw
-    lwin = np.lib.stride_tricks.sliding_window_view(Lw, (h - 2, w - 2))[rows, cols].reshape(len(rows), -1)
     kl = np.concatenate([lp.basis, lp.mean[None]]).astype(np.float32)
     cl = kl @ lwin.T.astype(np.float32)
     el = (lwin * lwin) @ model._lap_mask.reshape(-1).astype(np.float64)
     return c, b, s2, cl, el
+
+
+def _scores_of_windows(model: EigenfaceModel, win: np.ndarray, lwin: np.ndarray | None) -> np.ndarray:
+    """(n,) float64 scores of given windows (as :func:`_raw_windows` takes them), as
+    :func:`score_map` gives them; 4096 windows at a time."""
+    sc = np.empty(len(win))
+    for i in range(0, len(win), 4096):
+        lw_ = None if lwin is None else lwin[i : i + 4096]
+        sc[i : i + 4096] = _score_from_stats(model, *_stats_from_raw(model, *_raw_windows(model, win[i : i + 4096], lw_)))
+    return sc
 
 
 def window_stats_at(model: EigenfaceModel, image, rows, cols) -> tuple:
