@@ -8,7 +8,7 @@ windows within :data:`VERIFY_RADIUS` pixels of a hit on the hit's level. The hit
 whose squares touch form one group (found once, upright), and each group is one small region
 per roll: its level pixels are made from the image rotated by the roll exactly as
 :func:`tracking.face.pyramid.pyramid_levels` makes the whole rotated level (area averaging,
-:func:`_area_weights`), so a window's score is the one the every-window scan gives it (tested:
+:func:`_area_mean`), so a window's score is the one the every-window scan gives it (tested:
 with a cascade that passes every window the candidates are the every-window scan's). All the
 regions' windows are scored in one batch; the local maxima at or above the threshold are the
 candidates. A region whose best window lies on its edge, near the threshold, is followed beyond
@@ -116,22 +116,16 @@ def cascade_hits(clf: cv2.CascadeClassifier, grey: np.ndarray, window: tuple[int
 
 def _score_regions(model: EigenfaceModel, specs: list, rolled: dict, level: dict) -> list:
     """The model's score of every window of each region (roll, level, r0, r1, c0, c1): the
-    region's level pixels made from the rotated image (:func:`_area_weights`), its windows
+    region's level pixels made from the rotated image (:func:`_area_mean`), its windows
     gathered and scored all at once. Returns one (r1 - r0 + 1, c1 - c0 + 1) array per region."""
     h, w = model.patch_shape
     wins, lwins, shapes = [], [], []
     for a, k, r0, r1, c0, c1 in specs:
-        img = rolled[a][0]
-        H, W = img.shape
+        S = rolled[a][2]  # the rotated image's integral image
         lw, lh, sx, sy = level[k]
-        # level pixels rows r0 .. r1 + h - 1, columns c0 .. c1 + w - 1, from the rotated image's
-        # pixels X0 .. X1 - 1, Y0 .. Y1 - 1 averaged over their areas, as cv2.resize(INTER_AREA)
-        # makes the whole level
-        pw, ph = c1 + w - c0, r1 + h - r0
-        X0, Y0 = int(math.floor(c0 * sx)), int(math.floor(r0 * sy))
-        X1, Y1 = min(int(math.ceil((c1 + w) * sx)), W), min(int(math.ceil((r1 + h) * sy)), H)
-        crop = img[Y0:Y1, X0:X1].astype(np.float64)
-        patch = _area_weights(r0 * sy, ph, sy, Y0, Y1) @ crop @ _area_weights(c0 * sx, pw, sx, X0, X1).T
+        # level pixels rows r0 .. r1 + h - 1, columns c0 .. c1 + w - 1: the rotated image's mean
+        # over each one's area, as cv2.resize(INTER_AREA) makes the whole level
+        patch = _area_mean(S, r0 * sy, r1 + h - r0, sy, c0 * sx, c1 + w - c0, sx)
         I, L = _prepared(model, patch)
         nr, nc = r1 - r0 + 1, c1 - c0 + 1
         wins.append(np.lib.stride_tricks.sliding_window_view(I, (h, w)).reshape(nr * nc, h * w))
@@ -146,14 +140,21 @@ def _score_regions(model: EigenfaceModel, specs: list, rolled: dict, level: dict
     return out
 
 
-def _area_weights(start: float, n: int, scale: float, x0: int, x1: int) -> np.ndarray:
-    """(n, x1 - x0) float64: output pixel ``i`` is the mean of the input over
-    ``[start + i scale, start + (i + 1) scale)``, as weights on input pixels ``x0 .. x1 - 1``
-    (pixel ``x`` spans ``[x, x + 1)``): what area averaging by ``scale`` gives."""
-    e = start + scale * np.arange(n + 1)
-    x = np.arange(x0, x1, dtype=np.float64)
-    ov = np.minimum(x[None] + 1, e[1:, None]) - np.maximum(x[None], e[:-1, None])
-    return np.maximum(ov, 0.0) / scale
+def _area_mean(S: np.ndarray, y0: float, ny: int, sy: float, x0: float, nx: int, sx: float) -> np.ndarray:
+    """(ny, nx) float64: the image's mean over ``[x0 + j sx, x0 + (j + 1) sx) x [y0 + i sy, ...)``
+    from its integral image ``S`` ((H + 1, W + 1) float64, ``cv2.integral``). The integral of a
+    piecewise-constant image is bilinear inside each pixel, so interpolating ``S`` bilinearly at
+    the edges is exact: what area averaging by ``sx, sy`` gives."""
+    H, W = S.shape[0] - 1, S.shape[1] - 1
+    ey = y0 + sy * np.arange(ny + 1)
+    ex = x0 + sx * np.arange(nx + 1)
+    iy = np.minimum(ey.astype(np.intp), H - 1)
+    ix = np.minimum(ex.astype(np.intp), W - 1)
+    fy, fx = (ey - iy)[:, None], ex - ix
+    lo, hi = int(ix[0]), int(ix[-1]) + 2
+    rows = S[iy, lo:hi] * (1 - fy) + S[iy + 1, lo:hi] * fy  # (ny + 1, hi - lo)
+    F = rows[:, ix - lo] * (1 - fx) + rows[:, ix + 1 - lo] * fx  # (ny + 1, nx + 1)
+    return (F[1:, 1:] - F[:-1, 1:] - F[1:, :-1] + F[:-1, :-1]) / (sx * sy)
 
 
 def _groups(r: np.ndarray, c: np.ndarray, rad: int) -> np.ndarray:
@@ -252,7 +253,7 @@ def staged_candidates(
             cr = centres @ M[:, :2].T + M[:, 2]  # the hit centres in the rotated image
         else:
             img, cr = g32, centres
-        rolled[a] = (img, cv2.getRotationMatrix2D(centre, -a, 1.0))
+        rolled[a] = (img, cv2.getRotationMatrix2D(centre, -a, 1.0), cv2.integral(img, sdepth=cv2.CV_64F))
         for k, (lw, lh, sx, sy) in level.items():
             rr, cc = on_level(cr[j == k], k)
             specs += [(a, k, *reg) for reg in _regions(rr, cc, labels[k], VERIFY_RADIUS, lh - h, lw - w)]

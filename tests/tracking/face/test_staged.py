@@ -53,15 +53,13 @@ def test_region_pixels_are_the_level_pixels():
 
     rng = np.random.default_rng(3)
     img = rng.random((240, 320))
-    for lw, lh in ((200, 150), (97, 73), (41, 31)):
-        level = cv2.resize(img, (lw, lh), interpolation=cv2.INTER_AREA)
+    S = cv2.integral(img.astype(np.float32), sdepth=cv2.CV_64F)
+    for lw, lh in ((200, 150), (97, 73), (41, 31), (320, 240)):
+        level = cv2.resize(img.astype(np.float32), (lw, lh), interpolation=cv2.INTER_AREA)
         sx, sy = 320 / lw, 240 / lh
-        r0, c0, ph, pw = lh // 3, lw // 4, lh // 2, lw // 2
-        X0, Y0 = int(np.floor(c0 * sx)), int(np.floor(r0 * sy))
-        X1, Y1 = int(np.ceil((c0 + pw) * sx)), int(np.ceil((r0 + ph) * sy))
-        patch = staged._area_weights(r0 * sy, ph, sy, Y0, Y1) @ img[Y0:Y1, X0:X1] @ \
-            staged._area_weights(c0 * sx, pw, sx, X0, X1).T
-        np.testing.assert_allclose(patch, level[r0 : r0 + ph, c0 : c0 + pw], atol=1e-6)
+        for r0, c0, ph, pw in ((lh // 3, lw // 4, lh // 2, lw // 2), (0, 0, lh, lw), (lh - 9, lw - 7, 9, 7)):
+            patch = staged._area_mean(S, r0 * sy, ph, sy, c0 * sx, pw, sx)
+            np.testing.assert_allclose(patch, level[r0 : r0 + ph, c0 : c0 + pw], atol=1e-5)
 
 
 def test_regions_group_touching_squares():
