@@ -2,9 +2,10 @@
 
 :func:`staged_candidates` runs an MB-LBP cascade (:mod:`tracking.face.cascade`) over the upright
 image in one call of OpenCV's ``detectMultiScale`` (its pyramid on the image shrunk so that its
-window is the smallest face searched, with the pyramid's own ``scale_step``, so that its level
-``j`` is our level ``j``), then, for each roll searched, scores with the eigenface model only the
-windows within :data:`VERIFY_RADIUS` pixels of a hit on the hit's level. The hits of a level
+window is the smallest face searched, at ``scale_step ** LEVEL_STRIDE``, so that its levels are
+every :data:`LEVEL_STRIDE`-th of ours), then, for each roll searched, scores with the eigenface
+model only the windows within :data:`VERIFY_RADIUS` pixels of a hit on the hit's level and the
+levels next to it. The hits of a level
 whose squares touch form one group (found once, upright), and each group is one small region
 per roll: its level pixels are made from the image rotated by the roll exactly as
 :func:`tracking.face.pyramid.pyramid_levels` makes the whole rotated level (area averaging,
@@ -35,7 +36,8 @@ from tracking.face.eigenfaces import EigenfaceModel
 from tracking.face.modelfile import fingerprint
 from tracking.face.windows import _prepared, _scores_of_windows
 
-__all__ = ["staged_candidates", "cascade_hits", "resolve_first_stage", "VERIFY_RADIUS", "CLIMB_MARGIN", "CLIMB_STEPS"]
+__all__ = ["staged_candidates", "cascade_hits", "resolve_first_stage", "VERIFY_RADIUS", "CLIMB_MARGIN", "CLIMB_STEPS",
+           "LEVEL_STRIDE"]
 
 #: Windows within this many level pixels of a cascade hit (rows and columns) are scored by the
 #: model: the scan's grid has step 2, so every window is within a pixel of one the cascade reads;
@@ -49,6 +51,13 @@ VERIFY_RADIUS = 1
 #: (skimage's astronaut: its face's best window, 1.04 over the threshold, is two level pixels from
 #: the nearest hit).
 CLIMB_MARGIN = 4.0
+
+#: The cascade scans every ``LEVEL_STRIDE``-th level of the pyramid (OpenCV's ``scaleFactor``
+#: ``scale_step ** LEVEL_STRIDE``: its levels are ours, every other one), and each hit stands for
+#: the levels around it too (a face hits several neighbouring levels). On the bench's 640 x 480
+#: frames (session 15, one run): 2 found the same faces as 1 (and skimage's astronaut, the same
+#: window) in 75 % of its time, 37 / 45 ms per frame against Haar's 45 / 53.
+LEVEL_STRIDE = 2
 CLIMB_STEPS = 2
 
 
@@ -221,9 +230,13 @@ def staged_candidates(
     H, W = grey.shape
     h, w = model.patch_shape
     scales = pyramid_scales((W, H), model.patch_shape, min_size=min_size, max_size=max_size, scale_step=scale_step)
+    n = int(LEVEL_STRIDE)
     j, centres = cascade_hits(clf, grey, model.patch_shape, min_size=min_size, max_size=max_size,
-                              scale_step=scale_step)
-    keep = j < len(scales)
+                              scale_step=scale_step**n)
+    if n > 1:  # the cascade scanned every n-th level: its hits stand for the levels around them too
+        j = np.concatenate([n * j + d for d in range(-(n - 1), n)])
+        centres = np.tile(centres, (2 * n - 1, 1))
+    keep = (j >= 0) & (j < len(scales))
     j, centres = j[keep], centres[keep]
     if len(j) == 0:
         return np.zeros((0, 4)), np.zeros(0)
