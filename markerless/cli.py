@@ -304,7 +304,8 @@ def train_eigenfaces(output, n_candide, n_identities, n_takes, n_dark_takes, n_c
     (stage by stage, negatives bootstrapped) to pass the windows the model accepts on the faces
     of rendered frames at every roll it searches, and few others.
     """
-    from markerless.faces_training import train_default_model, train_first_stage
+    from markerless.faces_training import train_default_model
+    from markerless.first_stage_training import train_first_stage
     from tracking.face.cascade import first_stage_path
     from tracking.face.eigenfaces import DEFAULT_MODEL_PATH, EigenfaceModel
 

@@ -170,6 +170,7 @@ def test_train_eigenfaces_passes_its_options_to_the_training(monkeypatch, tmp_pa
     from click.testing import CliRunner
 
     import markerless.faces_training as ft
+    import markerless.first_stage_training as fst
     from markerless.cli import cli
 
     got = {}
@@ -184,7 +185,7 @@ def test_train_eigenfaces_passes_its_options_to_the_training(monkeypatch, tmp_pa
         return {"path": str(output), "stages": [{}, {}], "positives": 5}
 
     monkeypatch.setattr(ft, "train_default_model", fake)
-    monkeypatch.setattr(ft, "train_first_stage", fake_first_stage)
+    monkeypatch.setattr(fst, "train_first_stage", fake_first_stage)
     out = str(tmp_path / "m.npz")
     res = CliRunner().invoke(cli, ["train-eigenfaces", "-o", out, "--dark-takes", "3", "--calibration-takes", "7",
                                    "--false-positives", "0.025", "--components", "3", "--laplacian-components", "0",
