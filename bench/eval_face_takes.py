@@ -77,11 +77,6 @@ def _scan_take(args) -> tuple[int, dict]:
     from tracking.face.modelfile import load_model
 
     model = load_model(model_path)
-    kw = {}
-    if first_stage is not None:
-        from tracking.face.cascade import load_cascade
-
-        kw["first_stage"] = None if first_stage == "none" else load_cascade(first_stage)
     truth = truth_face_boxes(folder)
     rows: dict = {}
     for i, frames in iter_frames(Take.open(folder)):

@@ -226,12 +226,12 @@ def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, fr
     kwargs.update({"first-stage": {}, "grid": {"stride": 2}, "every-window": {"stride": 1}}[scan])
     if scan == "first-stage" and model_path:
         from tracking.face.cascade import first_stage_path, load_cascade
-        from tracking.face.modelfile import fingerprint
+        from tracking.face.staged import trained_for
 
         fs_path = first_stage_path(model_path)
         if fs_path.is_file():
             fs = load_cascade(fs_path)
-            if fs.info.get("model") == fingerprint(model):
+            if trained_for(fs, model):
                 kwargs["first_stage"] = fs
             else:
                 click.echo(f"warning: {fs_path} was trained for another model; scanning the grid instead (rebuild it "

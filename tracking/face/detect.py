@@ -37,7 +37,7 @@ import numpy as np
 from capture.errors import InputError, ShapeError
 from tracking.face.eigenfaces import EigenfaceModel, as_grey, load_default
 from tracking.face.cascade import LBPCascade
-from tracking.face.pyramid import _local_maxima, pyramid_levels, pyramid_scales
+from tracking.face.pyramid import _local_maxima, boxes_moved, pyramid_levels, pyramid_scales
 from tracking.face.staged import resolve_first_stage, staged_candidates
 from tracking.face.windows import (  # noqa: F401  (window_stats and window_stats_at re-exported: their old home)
     _prepared,
@@ -241,10 +241,7 @@ def candidates(
         b, sc = _candidates_upright(g, model, threshold, min_size, max_size, scale_step, stride, coarse_margin,
                                     cascade, near_a, scan=first_stage is None)
         if a != 0.0 and len(b):
-            Mi = cv2.getRotationMatrix2D(centre, -a, 1.0)
-            c = b[:, :2] + b[:, 2:] / 2 - 0.5  # pixel-centre coordinates of the box centres
-            c = c @ Mi[:, :2].T + Mi[:, 2]
-            b = np.concatenate([c + 0.5 - b[:, 2:] / 2, b[:, 2:]], axis=1)
+            b = boxes_moved(b, cv2.getRotationMatrix2D(centre, -a, 1.0))
         out_b.append(b)
         out_s.append(sc)
     if not out_b:
@@ -553,9 +550,7 @@ def detect(
     thr = model.threshold if threshold is None else float(threshold)
     if math.isnan(thr):
         raise InputError("detect: the model has no calibrated threshold; pass threshold= or calibrate the model")
-    if first_stage == "auto" and (stride is not None or cascade):
-        first_stage = None  # a scan asked for by name
-    first_stage = resolve_first_stage(first_stage, model)
+    first_stage = resolve_first_stage(first_stage, model, scan_named=stride is not None or cascade)
     if stride is None:
         stride = 2
     boxes, scores = candidates(grey, model, thr, min_size=min_size, max_size=max_size, scale_step=scale_step, stride=stride,

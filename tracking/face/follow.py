@@ -249,9 +249,7 @@ def follow_faces(
                          f"more, got {max_tracked_frames}, {max_missed_frames}, {min_hits}")
     if not (centre_tol > 0 and size_tol >= 1):
         raise InputError(f"centre_tol, size_tol: expected > 0 and >= 1, got {centre_tol}, {size_tol}")
-    if first_stage == "auto" and stride is not None:
-        first_stage = None  # a scan asked for by name
-    first_stage = resolve_first_stage(first_stage, model)
+    first_stage = resolve_first_stage(first_stage, model, scan_named=stride is not None)
     if stride is None:
         stride = 2  # as detect's default
     scan = dict(min_size=min_size, max_size=max_size, scale_step=scale_step, stride=stride, angles=angles,

@@ -81,6 +81,24 @@ def pyramid_levels(grey: np.ndarray, patch_shape: tuple[int, int], *, min_size: 
         yield grey if (lw, lh) == (W, H) else cv2.resize(grey, (lw, lh), interpolation=cv2.INTER_AREA)
 
 
+def boxes_moved(boxes: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """Boxes whose centres are moved by the 2 x 3 affine ``M`` (pixel-centre coordinates), their
+    sizes kept: how a box found in a rotated image goes back to the image.
+
+    Parameters
+    ----------
+    boxes : (N, 4) float64, (x, y, w, h) pixels
+    M : (2, 3) float64, e.g. ``cv2.getRotationMatrix2D``
+
+    Returns
+    -------
+    (N, 4) float64
+    """
+    c = boxes[:, :2] + boxes[:, 2:] / 2 - 0.5
+    c = c @ M[:, :2].T + M[:, 2]
+    return np.concatenate([c + 0.5 - boxes[:, 2:] / 2, boxes[:, 2:]], axis=1)
+
+
 def _local_maxima(s: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray]:
     """Rows and columns of 3 x 3 local maxima of a score map at or above threshold."""
     f = np.where(np.isfinite(s), s, -np.inf).astype(np.float32)

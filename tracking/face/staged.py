@@ -31,12 +31,12 @@ import numpy as np
 
 from capture.errors import FileFormatError, InputError
 from tracking.face.cascade import LBPCascade, base_image, hit_positions, load_default_first_stage
-from tracking.face.pyramid import _local_maxima, pyramid_scales
+from tracking.face.pyramid import _local_maxima, boxes_moved, pyramid_scales
 from tracking.face.eigenfaces import EigenfaceModel
 from tracking.face.modelfile import fingerprint
 from tracking.face.windows import _prepared, _scores_of_windows
 
-__all__ = ["staged_candidates", "cascade_hits", "resolve_first_stage", "VERIFY_RADIUS", "CLIMB_MARGIN", "CLIMB_STEPS",
+__all__ = ["staged_candidates", "cascade_hits", "resolve_first_stage", "trained_for", "VERIFY_RADIUS", "CLIMB_MARGIN", "CLIMB_STEPS",
            "LEVEL_STRIDE"]
 
 #: Windows within this many level pixels of a cascade hit (rows and columns) are scored by the
@@ -64,10 +64,19 @@ CLIMB_STEPS = 2
 _FINGERPRINTS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
-def resolve_first_stage(first_stage, model: EigenfaceModel) -> LBPCascade | None:
+def trained_for(cascade: LBPCascade, model: EigenfaceModel) -> bool:
+    """Whether ``cascade`` was trained on ``model`` (the :func:`~tracking.face.modelfile.fingerprint`
+    it records; the model's is computed once per model object)."""
+    fp = _FINGERPRINTS.get(model)
+    if fp is None:
+        fp = _FINGERPRINTS[model] = fingerprint(model)
+    return cascade.info.get("model") == fp
+
+
+def resolve_first_stage(first_stage, model: EigenfaceModel, *, scan_named: bool = False) -> LBPCascade | None:
     """The cascade a detector scans with: ``"auto"`` is the shipped first stage when ``model`` is
-    the model it was trained on (its :func:`~tracking.face.modelfile.fingerprint`), else none;
-    an :class:`LBPCascade` or None as given.
+    the model it was trained on (:func:`trained_for`) and no other scan was asked for by name
+    (``scan_named``), else none; an :class:`LBPCascade` or None as given.
 
     Raises
     ------
@@ -78,14 +87,13 @@ def resolve_first_stage(first_stage, model: EigenfaceModel) -> LBPCascade | None
         return first_stage
     if not (isinstance(first_stage, str) and first_stage == "auto"):
         raise InputError(f"first_stage: expected 'auto', None or an LBPCascade, got {first_stage!r}")
+    if scan_named:
+        return None
     try:
         fs = load_default_first_stage()
     except FileFormatError:
         return None
-    fp = _FINGERPRINTS.get(model)
-    if fp is None:
-        fp = _FINGERPRINTS[model] = fingerprint(model)
-    return fs if fs.info.get("model") == fp else None
+    return fs if trained_for(fs, model) else None
 
 
 def cascade_hits(clf: cv2.CascadeClassifier, grey: np.ndarray, window: tuple[int, int], *, min_size: float,
@@ -282,10 +290,7 @@ def staged_candidates(
                 bx = np.stack([(c0 + lc) * sx, (r0 + lr) * sy, np.full(len(lr), w * sx), np.full(len(lr), h * sy)],
                               axis=1)
                 if a != 0.0:  # box centres back to the image
-                    Mi = rolled[a][1]
-                    c = bx[:, :2] + bx[:, 2:] / 2 - 0.5
-                    c = c @ Mi[:, :2].T + Mi[:, 2]
-                    bx = np.concatenate([c + 0.5 - bx[:, 2:] / 2, bx[:, 2:]], axis=1)
+                    bx = boxes_moved(bx, rolled[a][1])
                 out_b.append(bx)
                 out_s.append(sc[lr, lc])
             # the region's best window on its edge, near the threshold: the best may lie beyond
