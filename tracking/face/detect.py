@@ -213,17 +213,13 @@ def candidates(
             raise InputError("near: expected finite boxes of positive width, a finite threshold, centre_tol > 0 "
                              "and size_tol >= 1")
         near_c = nb[:, :2] + nb[:, 2:] / 2 - 0.5  # pixel-centre coordinates of the box centres
-    out_b, out_s = [], []
     if first_stage is not None:
         for a in angles:
             if not math.isfinite(float(a)):
                 raise InputError(f"angles: expected finite degrees, got {a}")
-        b, sc = staged_candidates(grey, model, first_stage.opencv(), threshold, min_size=min_size, max_size=max_size,
-                                  scale_step=scale_step, angles=angles)
-        out_b.append(b)
-        out_s.append(sc)
-        if near is None:
-            return b, sc
+        return staged_candidates(grey, model, first_stage.opencv(), threshold, min_size=min_size, max_size=max_size,
+                                 scale_step=scale_step, angles=angles, near=None if near is None else (nb, *near[1:]))
+    out_b, out_s = [], []
     for a in angles:
         a = float(a)
         if not math.isfinite(a):
@@ -236,10 +232,8 @@ def candidates(
         if near is not None and len(nb):
             c = near_c if a == 0.0 else near_c @ M[:, :2].T + M[:, 2]  # where the boxes are in the rotated image
             near_a = (c + 0.5, nb[:, 2], float(nthr), float(ctol), float(stol))
-        if first_stage is not None and near_a is None:
-            continue  # the first stage has scanned this roll, and there is nothing near to score
         b, sc = _candidates_upright(g, model, threshold, min_size, max_size, scale_step, stride, coarse_margin,
-                                    cascade, near_a, scan=first_stage is None)
+                                    cascade, near_a)
         if a != 0.0 and len(b):
             b = boxes_moved(b, cv2.getRotationMatrix2D(centre, -a, 1.0))
         out_b.append(b)
@@ -323,9 +317,8 @@ def _near_level(model: EigenfaceModel, level: np.ndarray, sx: float, sy: float, 
 
 
 def _candidates_upright(grey, model, threshold, min_size, max_size, scale_step, stride, coarse_margin, cascade,
-                        near=None, scan=True):
-    """:func:`candidates` without rotations (``near`` with centres in this image, see :func:`_near_level`;
-    ``scan=False``: the near windows only)."""
+                        near=None):
+    """:func:`candidates` without rotations (``near`` with centres in this image, see :func:`_near_level`)."""
     if int(stride) not in (1, 2):
         raise InputError(f"stride: expected 1 or 2, got {stride}")
     stride = int(stride)
@@ -335,10 +328,8 @@ def _candidates_upright(grey, model, threshold, min_size, max_size, scale_step, 
     for level in pyramid_levels(grey, model.patch_shape, min_size=min_size, max_size=max_size, scale_step=scale_step):
         lh, lw = level.shape
         prepared = functools.cache(lambda level=level: _prepared(model, level))  # once per level, when needed
-        found = _prefiltered(model, level) if cascade and stride == 2 and scan else None
-        if not scan:
-            r, c, sc = np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros(0)
-        elif found is not None:
+        found = _prefiltered(model, level) if cascade and stride == 2 else None
+        if found is not None:
             r, c, sc = found
         elif stride == 1:
             sm = score_map(model, level, stride=1)

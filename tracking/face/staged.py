@@ -11,8 +11,9 @@ per roll: its level pixels are made from the image rotated by the roll exactly a
 :func:`tracking.face.pyramid.pyramid_levels` makes the whole rotated level (area averaging,
 :func:`_area_mean`), so a window's score is the one the every-window scan gives it (tested:
 with a cascade that passes every window the candidates are the every-window scan's). All the
-regions' windows are scored in one batch; the local maxima at or above the threshold are the
-candidates. A region whose best window lies on its edge, near the threshold, is followed beyond
+regions are made, scored and searched for local maxima together (stacked one under the other,
+:func:`_score_regions`, :func:`_region_maxima`: no Python loop per region); the local maxima at or
+above the threshold are the candidates. A region whose best window lies on its edge, near the threshold, is followed beyond
 it (:data:`CLIMB_MARGIN`, :data:`CLIMB_STEPS`).
 
 The cascade is trained to be roll-tolerant (its positives are the windows the model accepts at
@@ -34,7 +35,8 @@ from tracking.face.cascade import LBPCascade, base_image, hit_positions, load_de
 from tracking.face.pyramid import _local_maxima, boxes_moved, pyramid_scales
 from tracking.face.eigenfaces import EigenfaceModel
 from tracking.face.modelfile import fingerprint
-from tracking.face.windows import _prepared, _scores_of_windows
+from tracking.face.pixels import laplacian, tone
+from tracking.face.windows import _scores_of_windows
 
 __all__ = ["staged_candidates", "cascade_hits", "resolve_first_stage", "trained_for", "VERIFY_RADIUS", "CLIMB_MARGIN", "CLIMB_STEPS",
            "LEVEL_STRIDE"]
@@ -131,47 +133,93 @@ def cascade_hits(clf: cv2.CascadeClassifier, grey: np.ndarray, window: tuple[int
     return j, np.stack([u, v], axis=1)
 
 
-def _score_regions(model: EigenfaceModel, specs: list, rolled: dict, level: dict) -> list:
-    """The model's score of every window of each region (roll, level, r0, r1, c0, c1): the
-    region's level pixels made from the rotated image (:func:`_area_mean`), its windows
-    gathered and scored all at once. Returns one (r1 - r0 + 1, c1 - c0 + 1) array per region."""
+def _score_regions(model: EigenfaceModel, regions: np.ndarray, S: np.ndarray, spacing: np.ndarray) -> tuple:
+    """The model's score of every window of each region, all regions at once.
+
+    Parameters
+    ----------
+    regions : (G, 6) int, (roll index, level, r0, r1, c0, c1): inclusive ranges of the windows'
+        top-left level pixels
+    S : (n_rolls, H + 1, W + 1) float64, the rotated images' integral images (``cv2.integral``)
+    spacing : (n_levels, 2) float64, image pixels per level pixel (x, y) of each level
+
+    Returns
+    -------
+    scores : (N,) float64, every region's windows in turn, row by row
+    g, i, j : (N,) int, each window's region and its row and column in it
+    """
     h, w = model.patch_shape
-    wins, lwins, shapes = [], [], []
-    for a, k, r0, r1, c0, c1 in specs:
-        S = rolled[a][2]  # the rotated image's integral image
-        lw, lh, sx, sy = level[k]
-        # level pixels rows r0 .. r1 + h - 1, columns c0 .. c1 + w - 1: the rotated image's mean
-        # over each one's area, as cv2.resize(INTER_AREA) makes the whole level
-        patch = _area_mean(S, r0 * sy, r1 + h - r0, sy, c0 * sx, c1 + w - c0, sx)
-        I, L = _prepared(model, patch)
-        nr, nc = r1 - r0 + 1, c1 - c0 + 1
-        wins.append(np.lib.stride_tricks.sliding_window_view(I, (h, w)).reshape(nr * nc, h * w))
-        if L is not None:
-            lwins.append(np.lib.stride_tricks.sliding_window_view(L, (h - 2, w - 2)).reshape(nr * nc, -1))
-        shapes.append((nr, nc))
-    scores = _scores_of_windows(model, np.concatenate(wins), np.concatenate(lwins) if lwins else None)
-    out, at = [], 0
-    for nr, nc in shapes:
-        out.append(scores[at : at + nr * nc].reshape(nr, nc))
-        at += nr * nc
-    return out
+    a, k, r0, r1, c0, c1 = regions.T
+    sx, sy = spacing[k].T
+    nr, nc = r1 - r0 + 1, c1 - c0 + 1
+    ny = nr + h - 1
+    # each region's level pixels (rows r0 .. r1 + h - 1, columns c0 .. c1 + w - 1: the rotated
+    # image's mean over each one's area, as cv2.resize(INTER_AREA) makes the whole level), the
+    # regions stacked one under the other, as wide as the widest
+    P = _area_means(S, a, r0 * sy, ny, sy, c0 * sx, int(np.max(nc)) + w - 1, sx)
+    I = tone(P, model.log_offset)
+    row_g = np.repeat(np.arange(len(a)), ny)
+    own = np.arange(I.shape[1])[None] < (nc + w - 1)[row_g][:, None]  # a region's own columns
+    I = np.where(own, I, 0.0)
+    # less each region's mean (as a level less its own: conditioning for the float32 products)
+    top = np.cumsum(ny) - ny
+    I -= (np.add.reduceat(I.sum(axis=1), top) / (ny * (nc + w - 1)))[row_g][:, None]
+    n = nr * nc
+    g = np.repeat(np.arange(len(a)), n)
+    t = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
+    i, j = t // nc[g], t % nc[g]
+    rows = top[g] + i
+    win = np.lib.stride_tricks.sliding_window_view(I, (h, w))[rows, j].reshape(len(rows), h * w)
+    lwin = None
+    if model.laplacian is not None:  # a window's Laplacian lies within its own region's rows
+        L = laplacian(I[None])[0]
+        lwin = np.lib.stride_tricks.sliding_window_view(L, (h - 2, w - 2))[rows, j].reshape(len(rows), -1)
+    return _scores_of_windows(model, win, lwin), g, i, j
 
 
-def _area_mean(S: np.ndarray, y0: float, ny: int, sy: float, x0: float, nx: int, sx: float) -> np.ndarray:
-    """(ny, nx) float64: the image's mean over ``[x0 + j sx, x0 + (j + 1) sx) x [y0 + i sy, ...)``
-    from its integral image ``S`` ((H + 1, W + 1) float64, ``cv2.integral``). The integral of a
-    piecewise-constant image is bilinear inside each pixel, so interpolating ``S`` bilinearly at
-    the edges is exact: what area averaging by ``sx, sy`` gives."""
-    H, W = S.shape[0] - 1, S.shape[1] - 1
-    ey = y0 + sy * np.arange(ny + 1)
-    ex = x0 + sx * np.arange(nx + 1)
+def _area_means(S: np.ndarray, a: np.ndarray, y0: np.ndarray, ny: np.ndarray, sy: np.ndarray, x0: np.ndarray,
+                nx: int, sx: np.ndarray) -> np.ndarray:
+    """Area means of several regions of rotated images, stacked.
+
+    Region ``g`` is the mean of image ``a[g]`` over ``[x0 + q sx, x0 + (q + 1) sx) x [y0 + p sy,
+    ...)`` for ``p < ny[g]``, ``q < nx`` (image pixels; columns past the image are 0). The
+    integral of a piecewise-constant image is bilinear inside each pixel, so interpolating the
+    integral image bilinearly at the cell edges is exact: what area averaging by ``sx, sy`` gives.
+
+    Parameters
+    ----------
+    S : (n, H + 1, W + 1) float64 integral images (``cv2.integral``)
+    a : (G,) int image of each region
+    y0, sy, x0, sx : (G,) float, image pixels
+    ny : (G,) int rows; nx : int columns (all regions)
+
+    Returns
+    -------
+    (sum(ny), nx) float64, region 0's rows first
+    """
+    H, W = S.shape[1] - 1, S.shape[2] - 1
+    a, y0, sy, x0, sx = (np.asarray(v).reshape(-1) for v in (a, y0, sy, x0, sx))
+    ne = np.asarray(ny).reshape(-1) + 1
+    ge = np.repeat(np.arange(len(a)), ne)  # each edge row's region
+    ey = y0[ge] + sy[ge] * (np.arange(int(ne.sum())) - np.repeat(np.cumsum(ne) - ne, ne))
+    ex = np.minimum(x0[:, None] + sx[:, None] * np.arange(nx + 1), W)[ge]  # (E, nx + 1)
     iy = np.minimum(ey.astype(np.intp), H - 1)
     ix = np.minimum(ex.astype(np.intp), W - 1)
     fy, fx = (ey - iy)[:, None], ex - ix
-    lo, hi = int(ix[0]), int(ix[-1]) + 2
-    rows = S[iy, lo:hi] * (1 - fy) + S[iy + 1, lo:hi] * fy  # (ny + 1, hi - lo)
-    F = rows[:, ix - lo] * (1 - fx) + rows[:, ix + 1 - lo] * fx  # (ny + 1, nx + 1)
-    return (F[1:, 1:] - F[:-1, 1:] - F[1:, :-1] + F[:-1, :-1]) / (sx * sy)
+    Sf, ar = S.reshape(len(S), -1), a[ge][:, None]
+    at_up, at_dn = iy[:, None] * (W + 1) + ix, (iy[:, None] + 1) * (W + 1) + ix
+    up = Sf[ar, at_up] * (1 - fx) + Sf[ar, at_up + 1] * fx
+    dn = Sf[ar, at_dn] * (1 - fx) + Sf[ar, at_dn + 1] * fx
+    F = up * (1 - fy) + dn * fy
+    same = ge[1:] == ge[:-1]  # differences within a region, not across two
+    D = (F[1:, 1:] - F[:-1, 1:] - F[1:, :-1] + F[:-1, :-1])[same]
+    return D / (sx * sy)[ge[1:][same]][:, None]
+
+
+def _area_mean(S: np.ndarray, y0: float, ny: int, sy: float, x0: float, nx: int, sx: float) -> np.ndarray:
+    """(ny, nx) float64: :func:`_area_means` of one region of the image whose integral image is
+    ``S`` ((H + 1, W + 1) float64)."""
+    return _area_means(S[None], np.zeros(1, np.intp), y0, np.array([ny]), sy, x0, nx, sx)
 
 
 def _groups(r: np.ndarray, c: np.ndarray, rad: int) -> np.ndarray:
@@ -193,19 +241,85 @@ def _groups(r: np.ndarray, c: np.ndarray, rad: int) -> np.ndarray:
         lab = new
 
 
-def _regions(r: np.ndarray, c: np.ndarray, labels: np.ndarray, rad: int, rmax: int, cmax: int) -> list:
-    """The bounding rectangles (r0, r1, c0, c1) of each group's squares of half-side ``rad``
-    around window positions (float, rounded), clipped to 0..rmax, 0..cmax; groups wholly
-    outside are left out."""
-    r, c = np.rint(r), np.rint(c)
-    out = []
-    for g in np.unique(labels):
-        k = labels == g
-        r0, r1 = max(int(r[k].min()) - rad, 0), min(int(r[k].max()) + rad, rmax)
-        c0, c1 = max(int(c[k].min()) - rad, 0), min(int(c[k].max()) + rad, cmax)
-        if r0 <= r1 and c0 <= c1:
-            out.append((r0, r1, c0, c1))
-    return out
+def _regions(r: np.ndarray, c: np.ndarray, labels: np.ndarray, rad: int, rmax, cmax) -> tuple[np.ndarray, np.ndarray]:
+    """The bounding rectangles of each group's squares of half-side ``rad`` around window
+    positions (float, rounded), clipped to 0..rmax, 0..cmax (scalars, or (n,) arrays the same
+    within a group); groups wholly outside are left out.
+
+    Returns
+    -------
+    rects : (G, 4) int, (r0, r1, c0, c1) inclusive
+    first : (G,) int, the index of a member of each group
+    """
+    n = len(labels)
+    if n == 0:
+        return np.zeros((0, 4), np.intp), np.zeros(0, np.intp)
+    o = np.argsort(labels, kind="stable")
+    r, c, lab = np.rint(r[o]).astype(np.intp), np.rint(c[o]).astype(np.intp), labels[o]
+    at = np.flatnonzero(np.r_[True, lab[1:] != lab[:-1]])
+    rmax, cmax = np.broadcast_to(rmax, (n,))[o][at], np.broadcast_to(cmax, (n,))[o][at]
+    out = np.stack([np.maximum(np.minimum.reduceat(r, at) - rad, 0), np.minimum(np.maximum.reduceat(r, at) + rad, rmax),
+                    np.maximum(np.minimum.reduceat(c, at) - rad, 0), np.minimum(np.maximum.reduceat(c, at) + rad, cmax)],
+                   axis=1)
+    keep = (out[:, 0] <= out[:, 1]) & (out[:, 2] <= out[:, 3])
+    return out[keep], o[at][keep]
+
+
+def _region_maxima(regions: np.ndarray, sc: np.ndarray, g: np.ndarray, i: np.ndarray, q: np.ndarray,
+                   threshold: float) -> tuple:
+    """The 3 x 3 local maxima at or above ``threshold`` of each region's scores (as
+    :func:`_score_regions` gives them): their regions, rows and columns in them, and scores."""
+    nr, nc = regions[:, 3] - regions[:, 2] + 1, regions[:, 5] - regions[:, 4] + 1
+    top = np.cumsum(nr + 1) - (nr + 1)  # the regions one under the other, a row of -inf between
+    canvas = np.full((int(np.sum(nr + 1)), int(np.max(nc))), -np.inf)
+    canvas[top[g] + i, q] = sc
+    lr, lc = _local_maxima(canvas, threshold)
+    mg = np.searchsorted(top, lr, side="right") - 1
+    return mg, lr - top[mg], lc, canvas[lr, lc]
+
+
+def _climbing(regions: np.ndarray, sc: np.ndarray, g: np.ndarray, i: np.ndarray, q: np.ndarray, threshold: float,
+              rmax: np.ndarray, cmax: np.ndarray) -> np.ndarray:
+    """The next regions to score (:func:`_score_regions`'s ``regions``): around each region's best
+    window (the first, row by row) where it lies on the region's edge, not the level's, and
+    scores at least ``threshold - CLIMB_MARGIN``: the windows within a pixel of it. ``rmax``,
+    ``cmax``: (n_levels,) the last top-left row and column of each level."""
+    nr, nc = regions[:, 3] - regions[:, 2] + 1, regions[:, 5] - regions[:, 4] + 1
+    best = np.maximum.reduceat(sc, np.cumsum(nr * nc) - nr * nc)
+    first = np.full(len(regions), -1)
+    at = np.flatnonzero(sc == best[g])  # g is sorted: np.unique's first index is a region's first best
+    has, k1 = np.unique(g[at], return_index=True)
+    first[has] = at[k1]
+    ok = np.flatnonzero((first >= 0) & (best >= threshold - CLIMB_MARGIN))
+    bi, bq = i[first[ok]], q[first[ok]]
+    R, C = regions[ok, 2] + bi, regions[ok, 4] + bq
+    rm, cm = rmax[regions[ok, 1]], cmax[regions[ok, 1]]
+    up = ((bi == 0) & (R > 0)) | ((bi == nr[ok] - 1) & (R < rm)) | ((bq == 0) & (C > 0)) | ((bq == nc[ok] - 1) & (C < cm))
+    R, C, rm, cm, ok = R[up], C[up], rm[up], cm[up], ok[up]
+    return np.column_stack([regions[ok, 0], regions[ok, 1], np.maximum(R - 1, 0), np.minimum(R + 1, rm),
+                            np.maximum(C - 1, 0), np.minimum(C + 1, cm)])
+
+
+def _near_regions(centres: np.ndarray, widths: np.ndarray, centre_tol: float, size_tol: float, spacing: np.ndarray,
+                  rmax: np.ndarray, cmax: np.ndarray, patch_shape: tuple[int, int]) -> np.ndarray:
+    """(n, 5) int (level, r0, r1, c0, c1): on each level whose window is within a factor
+    ``size_tol`` of a box's width, the windows whose box centre may be within ``centre_tol`` of
+    that width of the box's centre, one window more each side (so that every window within reach
+    has all its neighbours scored; as :func:`tracking.face.detect._near_level` takes them).
+    ``centres``: (M, 2) box-convention x, y of the boxes in the scanned (rotated) image;
+    ``widths``: (M,); ``spacing``, ``rmax``, ``cmax``: per level, as in :func:`staged_candidates`."""
+    h, w = patch_shape
+    sx, sy = spacing[:, 0][None], spacing[:, 1][None]  # (1, L)
+    bw = w * sx
+    X, Y, wid = centres[:, :1], centres[:, 1:2], widths[:, None]  # (M, 1)
+    rad = centre_tol * wid
+    c0 = np.maximum(np.floor((X - rad) / sx - w / 2).astype(np.intp) - 1, 0)
+    c1 = np.minimum(np.ceil((X + rad) / sx - w / 2).astype(np.intp) + 1, cmax[None])
+    r0 = np.maximum(np.floor((Y - rad) / sy - h / 2).astype(np.intp) - 1, 0)
+    r1 = np.minimum(np.ceil((Y + rad) / sy - h / 2).astype(np.intp) + 1, rmax[None])
+    ok = (bw >= wid / size_tol * (1 - 1e-9)) & (bw <= wid * size_tol * (1 + 1e-9)) & (c0 <= c1) & (r0 <= r1)
+    m, k = np.nonzero(ok)
+    return np.column_stack([k, r0[m, k], r1[m, k], c0[m, k], c1[m, k]])
 
 
 def staged_candidates(
@@ -218,6 +332,7 @@ def staged_candidates(
     max_size: float | None = None,
     scale_step: float = 1.15,
     angles: Sequence[float] = (0.0,),
+    near: tuple | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Local-maximum windows at or above ``threshold`` near the cascade's hits (before NMS).
 
@@ -229,6 +344,11 @@ def staged_candidates(
     threshold : float
     min_size, max_size, scale_step : see :func:`tracking.face.detect.pyramid_scales`
     angles : sequence of float, degrees; rolls the model verifies (counter-clockwise)
+    near : (boxes, near_threshold, centre_tol, size_tol), optional
+        Also every window near one of ``boxes`` ((M, 4) float, x, y, w, h pixels, finite, of
+        positive width) at every roll, whatever the cascade: the local maxima at or above
+        ``near_threshold`` as :func:`tracking.face.detect.candidates` takes them (a window found
+        both ways is given twice).
 
     Returns
     -------
@@ -246,61 +366,77 @@ def staged_candidates(
         centres = np.tile(centres, (2 * n - 1, 1))
     keep = (j >= 0) & (j < len(scales))
     j, centres = j[keep], centres[keep]
-    if len(j) == 0:
+    if near is not None:
+        near_b = np.asarray(near[0], dtype=np.float64).reshape(-1, 4)
+        near_c = near_b[:, :2] + near_b[:, 2:] / 2 - 0.5  # pixel-centre coordinates of the box centres
+    if len(j) == 0 and (near is None or len(near_b) == 0):
         return np.zeros((0, 4)), np.zeros(0)
     g32 = np.ascontiguousarray(grey, dtype=np.float32)
     centre = ((W - 1) / 2.0, (H - 1) / 2.0)
-    rolled = {}  # roll -> (rotated image, matrix back to the image)
-    level = {}  # pyramid level -> (columns, rows, image pixels per level pixel x, y)
-    for k in np.unique(j):
-        s = scales[k]
-        lw, lh = max(int(round(W * s)), w), max(int(round(H * s)), h)
-        level[k] = (lw, lh, W / lw, H / lh)
-    # the hits' windows on our levels, upright: grouped once, each group a region at every roll
-    def on_level(cen, k):
-        lw, lh, sx, sy = level[k]
+    # every level's size and image pixels per level pixel (x, y)
+    lw = np.maximum(np.rint(W * np.asarray(scales)), w).astype(np.intp)
+    lh = np.maximum(np.rint(H * np.asarray(scales)), h).astype(np.intp)
+    spacing = np.stack([W / lw, H / lh], axis=1)
+    sx, sy = spacing[j].T  # at each hit
+
+    def on_level(cen):  # hit centres -> their windows' top-left level pixels (rows, columns)
         return (cen[:, 1] + 0.5) / sy - 0.5 - (h - 1) / 2, (cen[:, 0] + 0.5) / sx - 0.5 - (w - 1) / 2
 
-    labels = {}
-    for k in level:
-        rr, cc = on_level(centres[j == k], k)
-        labels[k] = _groups(np.rint(rr), np.rint(cc), VERIFY_RADIUS)
-    specs = []  # regions to score: (roll, level, r0, r1, c0, c1), inclusive window top-left ranges
-    for a in angles:
-        a = float(a)
+    # the hits' windows on their levels, upright: grouped once (each level on its own), each group
+    # a region at every roll
+    rr, cc = on_level(centres)
+    labels, offset = np.empty(len(j), np.intp), 0
+    for k in np.unique(j):
+        at = np.flatnonzero(j == k)
+        labels[at] = _groups(np.rint(rr[at]), np.rint(cc[at]), VERIFY_RADIUS) + offset
+        offset += len(at) + 1  # labels of a level lie in 0..len(at)
+    angles = [float(a) for a in angles]
+    S = np.empty((len(angles), H + 1, W + 1))  # each roll's rotated image's integral image
+    back = []  # each roll's matrix from the rotated image back to the image
+    specs = []  # regions to score: (roll index, level, r0, r1, c0, c1), inclusive window top-left ranges
+    near_specs = []  # the same, near the boxes
+    for ai, a in enumerate(angles):
         M = cv2.getRotationMatrix2D(centre, a, 1.0)
         if a != 0.0:
             img = cv2.warpAffine(g32, M, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             cr = centres @ M[:, :2].T + M[:, 2]  # the hit centres in the rotated image
         else:
             img, cr = g32, centres
-        rolled[a] = (img, cv2.getRotationMatrix2D(centre, -a, 1.0), cv2.integral(img, sdepth=cv2.CV_64F))
-        for k, (lw, lh, sx, sy) in level.items():
-            rr, cc = on_level(cr[j == k], k)
-            specs += [(a, k, *reg) for reg in _regions(rr, cc, labels[k], VERIFY_RADIUS, lh - h, lw - w)]
+        S[ai] = cv2.integral(img, sdepth=cv2.CV_64F)
+        back.append(cv2.getRotationMatrix2D(centre, -a, 1.0))
+        reg, first = _regions(*on_level(cr), labels, VERIFY_RADIUS, lh[j] - h, lw[j] - w)
+        specs.append(np.column_stack([np.full(len(reg), ai), j[first], reg]))
+        if near is not None and len(near_b):
+            c = near_c @ M[:, :2].T + M[:, 2] if a != 0.0 else near_c  # the boxes in the rotated image
+            reg = _near_regions(c + 0.5, near_b[:, 2], float(near[2]), float(near[3]), spacing, lh - h, lw - w, (h, w))
+            near_specs.append(np.column_stack([np.full(len(reg), ai), reg]))
+    regions = np.concatenate(specs)
     out_b, out_s = [], []
-    for step in range(CLIMB_STEPS + 1):
-        if not specs:
+
+    def found(regions, mg, lr, lc, ms):  # local maxima of regions -> boxes in the image, scores
+        mx, my = spacing[regions[mg, 1]].T
+        bx = np.stack([(regions[mg, 4] + lc) * mx, (regions[mg, 2] + lr) * my, w * mx, h * my], axis=1)
+        for ai, a in enumerate(angles):  # box centres back to the image
+            m = regions[mg, 0] == ai
+            if a != 0.0 and m.any():
+                bx[m] = boxes_moved(bx[m], back[ai])
+        out_b.append(bx)
+        out_s.append(ms)
+
+    if near_specs and sum(map(len, near_specs)):
+        reg = np.concatenate(near_specs)
+        mg, lr, lc, ms = _region_maxima(reg, *_score_regions(model, reg, S, spacing), float(near[1]))
+        # a window that is a maximum in two boxes' regions once
+        key = np.column_stack([reg[mg, 0], reg[mg, 1], reg[mg, 2] + lr, reg[mg, 4] + lc])
+        _, once = np.unique(key, axis=0, return_index=True)
+        once = np.sort(once)
+        found(reg, mg[once], lr[once], lc[once], ms[once])
+    for _ in range(CLIMB_STEPS + 1):
+        if not len(regions):
             break
-        climb = []
-        for (a, k, r0, r1, c0, c1), sc in zip(specs, _score_regions(model, specs, rolled, level)):
-            lw, lh, sx, sy = level[k]
-            lr, lc = _local_maxima(sc, threshold)
-            if len(lr):
-                bx = np.stack([(c0 + lc) * sx, (r0 + lr) * sy, np.full(len(lr), w * sx), np.full(len(lr), h * sy)],
-                              axis=1)
-                if a != 0.0:  # box centres back to the image
-                    bx = boxes_moved(bx, rolled[a][1])
-                out_b.append(bx)
-                out_s.append(sc[lr, lc])
-            # the region's best window on its edge, near the threshold: the best may lie beyond
-            i, q = np.unravel_index(int(np.argmax(sc)), sc.shape)
-            R, C = r0 + i, c0 + q
-            edge = (i == 0 and R > 0) or (i == sc.shape[0] - 1 and R < lh - h) or (q == 0 and C > 0) \
-                or (q == sc.shape[1] - 1 and C < lw - w)
-            if edge and sc[i, q] >= threshold - CLIMB_MARGIN:
-                climb.append((a, k, max(R - 1, 0), min(R + 1, lh - h), max(C - 1, 0), min(C + 1, lw - w)))
-        specs = climb
+        sc, g, i, q = _score_regions(model, regions, S, spacing)
+        found(regions, *_region_maxima(regions, sc, g, i, q, threshold))
+        regions = _climbing(regions, sc, g, i, q, threshold, lh - h, lw - w)
     if not out_b:
         return np.zeros((0, 4)), np.zeros(0)
     return np.concatenate(out_b), np.concatenate(out_s)

@@ -116,6 +116,14 @@ def test_window_stats_at_chosen_windows_are_those_of_the_whole_image(small_model
             window_stats_at(small_model, img, rr, cc)
 
 
+def _no_hits(window):
+    """A first stage that passes no window (its one stump's value is under its threshold)."""
+    from tracking.face.cascade import LBPCascade, Stage, all_features
+
+    stage = Stage(np.array([0]), np.ones((1, 256), bool), np.array([[0.0, 0.0]]), 0.5)
+    return LBPCascade(tuple(window), all_features(tuple(window))[:1], (stage,))
+
+
 def test_near_windows_are_those_of_the_every_window_scan_near_the_boxes(small_model):
     """``candidates(near=...)``: every window near a followed face scored down to a low threshold,
     whatever the grid: the local maxima there are the every-window scan's, rolls included."""
@@ -128,13 +136,17 @@ def test_near_windows_are_those_of_the_every_window_scan_near_the_boxes(small_mo
     for box, angles in (((58.0, 30.0, 49.0, 49.0), (0.0,)), ((50.0, 38.0, 60.0, 58.0), (-10.0, 0.0, 10.0))):
         B = np.array(box)
         b1, s1 = candidates(img, small_model, lo, min_size=40, stride=1, angles=angles)
-        b2, s2 = candidates(img, small_model, np.inf, min_size=40, stride=2, angles=angles,
-                            near=(B[None], lo, 0.25, 1.25))
-        k1, k2 = _near(b1, B, 0.25, 1.25), _near(b2, B, 0.25, 1.25)
+        k1 = _near(b1, B, 0.25, 1.25)
         assert k1.sum() >= 3
-        o1, o2 = np.lexsort(b1[k1].T), np.lexsort(b2[k2].T)
-        assert np.allclose(b1[k1][o1], b2[k2][o2])
-        assert np.allclose(s1[k1][o1], s2[k2][o2], atol=1e-4)
+        o1 = np.lexsort(b1[k1].T)
+        # the grid's scan, and the first stage's (its regions made from the integral image)
+        for fs in (None, _no_hits(small_model.patch_shape)):
+            b2, s2 = candidates(img, small_model, np.inf, min_size=40, stride=2, angles=angles,
+                                near=(np.stack([B, B + 1]), lo, 0.25, 1.25), first_stage=fs)
+            k2 = _near(b2, B, 0.25, 1.25)
+            o2 = np.lexsort(b2[k2].T)
+            assert np.allclose(b1[k1][o1], b2[k2][o2])
+            assert np.allclose(s1[k1][o1], s2[k2][o2], atol=1e-4)
     # and with the threshold of a grid scan, the near windows come on top of its own
     b3, s3 = candidates(img, small_model, s1.max() - 0.5, min_size=40, stride=2, angles=angles,
                         near=(B[None], lo, 0.25, 1.25))

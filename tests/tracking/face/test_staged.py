@@ -67,7 +67,9 @@ def test_regions_group_touching_squares():
     c = np.array([0, 3, 6, 10, 30])
     lab = staged._groups(r, c, 1)
     assert lab[0] == lab[1] == lab[2] and len({lab[2], lab[3], lab[4]}) == 3
-    regs = sorted(staged._regions(r.astype(float), c.astype(float), lab, 1, 29, 50))
+    rects, first = staged._regions(r.astype(float), c.astype(float), lab, 1, 29, 50)
+    regs = sorted(map(tuple, rects.tolist()))
+    assert sorted(lab[first].tolist()) == sorted(set(lab.tolist()))  # a member of each group
     # the far group is clipped to the level (rows 0..29); a group wholly outside would be dropped
     assert regs == [(0, 4, 0, 7), (9, 11, 9, 11), (29, 29, 29, 31)]
 
