@@ -67,19 +67,25 @@ def render(root: Path) -> None:
                 synthesize(folder, SynthOptions(preset, seed=seed, seconds=seconds))
 
 
-def _scan_take(args) -> tuple[int, dict]:
-    """One take's ``(seed, {camera: [(boxes, scores, truth box), ...]})`` (a worker of :func:`scan`)."""
-    model_path, folder, seed, scan_kw = args
+def _opened(model_path: Path, folder: Path) -> tuple:
+    """A worker's ``(model, truth boxes {camera: (n_frames, 4)}, frames)`` for a take: ``frames()``
+    iterates ``(frame index, {camera: image})``."""
     from capture.frames import iter_frames
     from capture.take import Take
     from markerless.face_truth import truth_face_boxes
-    from tracking.face.detect import DEFAULT_ANGLES, candidates
     from tracking.face.modelfile import load_model
 
-    model = load_model(model_path)
-    truth = truth_face_boxes(folder)
+    return load_model(model_path), truth_face_boxes(folder), lambda: iter_frames(Take.open(folder))
+
+
+def _scan_take(args) -> tuple[int, dict]:
+    """One take's ``(seed, {camera: [(boxes, scores, truth box), ...]})`` (a worker of :func:`scan`)."""
+    model_path, folder, seed, scan_kw = args
+    from tracking.face.detect import DEFAULT_ANGLES, candidates
+
+    model, truth, frames_of = _opened(model_path, folder)
     rows: dict = {}
-    for i, frames in iter_frames(Take.open(folder)):
+    for i, frames in frames_of():
         for cam, img in frames.items():
             b, s = candidates(img, model, model.threshold - DEPTH, angles=DEFAULT_ANGLES, **scan_kw)
             rows.setdefault(cam, []).append((b, s, truth[cam][i]))
@@ -93,38 +99,36 @@ def scan(model_path: Path, root: Path, jobs: int = 1, **scan_kw) -> dict:
     (``stride``, ``coarse_margin``) as :func:`~tracking.face.detect.candidates` takes them."""
     from tracking.face.modelfile import load_model
 
-    work = [(model_path, root / f"{preset}-{seed}", seed, scan_kw) for group in TAKES.values()
-            for preset, seed, _ in group]
-    work.sort(key=lambda w: -sum(f.stat().st_size for f in (w[1] / "videos").glob("*")))  # the longest first
-    if jobs > 1:
-        os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core per take
-        with mp.get_context("spawn").Pool(jobs) as pool:
-            done = dict(pool.imap_unordered(_scan_take, work))
-    else:
-        done = dict(map(_scan_take, work))
-    return {"threshold": load_model(model_path).threshold, "takes": done}
+    return {"threshold": load_model(model_path).threshold, "takes": _every_take(_scan_take, model_path, root, scan_kw, jobs)}
+
+
+def _every_take(worker, model_path: Path, root: Path, arg, jobs: int) -> dict:
+    """``{seed: worker((model_path, take folder, seed, arg))}`` over every take, the longest
+    first, ``jobs`` at a time (one core each)."""
+    work = [(model_path, root / f"{preset}-{seed}", seed, arg) for group in TAKES.values() for preset, seed, _ in group]
+    work.sort(key=lambda w: -sum(f.stat().st_size for f in (w[1] / "videos").glob("*")))
+    if jobs <= 1:
+        return dict(map(worker, work))
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    with mp.get_context("spawn").Pool(jobs) as pool:
+        return dict(pool.imap_unordered(worker, work))
 
 
 def _live_take(args) -> tuple[int, tuple[int, int, int]]:
     """One take's ``(seed, (frames, found, false positives))`` with ``follow_faces`` as it ships
     (a worker of :func:`live`)."""
     model_path, folder, seed, first_stage = args
-    from capture.frames import iter_frames
-    from capture.take import Take
-    from markerless.face_truth import truth_face_boxes
     from tracking.face.detect import match_detections
     from tracking.face.follow import follow_faces
-    from tracking.face.modelfile import load_model
 
-    model = load_model(model_path)
+    model, truth, frames_of = _opened(model_path, folder)
     kw = {}
     if first_stage is not None:
         from tracking.face.cascade import load_cascade
 
         kw["first_stage"] = None if first_stage == "none" else load_cascade(first_stage)
-    truth = truth_face_boxes(folder)
     per_cam: dict = {}
-    for _, frames in iter_frames(Take.open(folder)):
+    for _, frames in frames_of():
         for cam, img in frames.items():
             per_cam.setdefault(cam, []).append(img)
     n = found = fps = 0
@@ -141,13 +145,7 @@ def live(model_path: Path, root: Path, jobs: int = 1, first_stage: str | None = 
     ``markerless detect faces VIDEO`` follows them (:func:`~tracking.face.follow.follow_faces`
     with its defaults, every frame), ``jobs`` takes at a time; ``first_stage``: a cascade file
     to scan with (``"none"``: no first stage), default as ``follow_faces`` ships."""
-    work = [(model_path, root / f"{preset}-{seed}", seed, first_stage) for group in TAKES.values() for preset, seed, _ in group]
-    if jobs > 1:
-        os.environ.setdefault("OMP_NUM_THREADS", "1")
-        with mp.get_context("spawn").Pool(jobs) as pool:
-            done = dict(pool.imap_unordered(_live_take, work))
-    else:
-        done = dict(map(_live_take, work))
+    done = _every_take(_live_take, model_path, root, first_stage, jobs)
     for name, group in TAKES.items():
         n, f, p = (sum(done[s][k] for _, s, _ in group) for k in range(3))
         per = " ".join(f"{s}:{done[s][1]}/{done[s][0]}" for _, s, _ in group)
