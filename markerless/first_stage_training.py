@@ -74,6 +74,8 @@ def train_first_stage(output_path: str | os.PathLike | None = None, model=None, 
     from tracking.face.first_stage import fit_first_stage
 
     model = load_default() if model is None else model
+    if progress is not None:
+        progress("rendering the training frames and crops ...")
     frames, crops = first_stage_training_data(seed=seed, **data_kwargs)
     cascade, notes = fit_first_stage(model, frames, crops=crops, seed=seed, progress=progress)
     path = save_cascade(cascade, DEFAULT_FIRST_STAGE_PATH if output_path is None else output_path)

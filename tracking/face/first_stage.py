@@ -222,7 +222,12 @@ def fit_first_stage(
     notes : dict
     """
     say = progress or (lambda s: None)
-    positives, pool, notes = first_stage_windows(model, images, margin=margin, seed=seed)
+
+    def scanned(done, total):
+        if done % 100 == 0 or done == total:
+            say(f"  the model has scanned {done} of {total} frames")
+
+    positives, pool, notes = first_stage_windows(model, images, margin=margin, seed=seed, progress=scanned)
     parts, groups = [positives], [np.zeros(len(positives), np.intp)]
     for k, c in enumerate(crops):
         c = to_uint8(np.asarray(c, np.float64))

@@ -131,8 +131,10 @@ def test_first_stage_bad_input(tmp_path):
 def test_fit_first_stage_small():
     model = load_default()
     frames = [(sc.image, sc.boxes) for sc in (render_scene(900 + s, (320, 240), background="room") for s in range(4))]
-    casc, notes = fit_first_stage(model, frames, n_stages=2, n_negatives=3000, max_weak=10)
+    said = []
+    casc, notes = fit_first_stage(model, frames, n_stages=2, n_negatives=3000, max_weak=10, progress=said.append)
     assert notes["model"] == fingerprint(model) and notes["faces"] == 4 and notes["faces_with_positives"] >= 3
+    assert "the model has scanned 4 of 4 frames" in said[0] and any(m.startswith("stage 1:") for m in said)
     assert 1 <= len(casc.stages) <= 2 and casc.info["positives"] == notes["positives"]
     back = LBPCascade.from_xml(casc.to_xml())
     assert back.info["model"] == notes["model"]
