@@ -13,8 +13,9 @@ per roll: its level pixels are made from the image rotated by the roll exactly a
 with a cascade that passes every window the candidates are the every-window scan's). All the
 regions are made, scored and searched for local maxima together (stacked one under the other,
 :func:`_score_regions`, :func:`_region_maxima`: no Python loop per region); the local maxima at or
-above the threshold are the candidates. A region whose best window lies on its edge, near the threshold, is followed beyond
-it (:data:`CLIMB_MARGIN`, :data:`CLIMB_STEPS`).
+above the threshold are the candidates. A region whose best window scores near the threshold is
+followed beyond it where that window lies on its edge, and onto the levels above and below where
+no region holds the same place (:data:`CLIMB_MARGIN`, :data:`CLIMB_STEPS`, :func:`_climbing`).
 
 The cascade is trained to be roll-tolerant (its positives are the windows the model accepts at
 every roll it searches, seen upright; :mod:`tracking.face.first_stage`), so one scan serves all
@@ -47,11 +48,14 @@ __all__ = ["staged_candidates", "cascade_hits", "resolve_first_stage", "trained_
 #: frames 2 found the same faces as 1, at 10 % more time).
 VERIFY_RADIUS = 1
 
-#: A region whose best window lies on its edge and scores at least this far under the threshold is
-#: followed beyond it, the windows within a pixel of that best one scored in turn, up to
-#: :data:`CLIMB_STEPS` times: the cascade's hits can be two pixels from the model's best window
-#: (skimage's astronaut: its face's best window, 1.04 over the threshold, is two level pixels from
-#: the nearest hit).
+#: A region whose best window scores at least this far under the threshold is followed beyond it,
+#: up to :data:`CLIMB_STEPS` times: the windows within a pixel of that best one where it lies on
+#: the region's edge, and of the same place on the levels above and below where no region holds
+#: it. The cascade's hits can be two pixels from the model's best window (skimage's astronaut: its
+#: face's best window, 1.04 over the threshold, is two level pixels from the nearest hit), or a
+#: level away from it (another draw of the shipped cascade's training, session 16: hits on the
+#: astronaut's face at our levels 4 and 6, its best window on level 8). On the bench's frames the
+#: climbing scores 3 windows per frame, against 1,528 in the regions around the hits.
 CLIMB_MARGIN = 4.0
 
 #: The cascade scans every ``LEVEL_STRIDE``-th level of the pyramid (OpenCV's ``scaleFactor``
@@ -279,11 +283,14 @@ def _region_maxima(regions: np.ndarray, sc: np.ndarray, g: np.ndarray, i: np.nda
 
 
 def _climbing(regions: np.ndarray, sc: np.ndarray, g: np.ndarray, i: np.ndarray, q: np.ndarray, threshold: float,
-              rmax: np.ndarray, cmax: np.ndarray) -> np.ndarray:
-    """The next regions to score (:func:`_score_regions`'s ``regions``): around each region's best
-    window (the first, row by row) where it lies on the region's edge, not the level's, and
-    scores at least ``threshold - CLIMB_MARGIN``: the windows within a pixel of it. ``rmax``,
-    ``cmax``: (n_levels,) the last top-left row and column of each level."""
+              spacing: np.ndarray, rmax: np.ndarray, cmax: np.ndarray, scored: np.ndarray, patch_shape) -> np.ndarray:
+    """The next regions to score (:func:`_score_regions`'s ``regions``), around each region's best
+    window (the first, row by row) where it scores at least ``threshold - CLIMB_MARGIN``: the
+    windows within a pixel of it where it lies on the region's edge (not the level's); and the
+    windows within a pixel of the same place on the levels above and below where no region
+    scored so far (``scored``) holds it. ``spacing``, ``rmax``, ``cmax``: (n_levels, ...) image
+    pixels per level pixel and the last top-left row and column of each level."""
+    h, w = patch_shape
     nr, nc = regions[:, 3] - regions[:, 2] + 1, regions[:, 5] - regions[:, 4] + 1
     best = np.maximum.reduceat(sc, np.cumsum(nr * nc) - nr * nc)
     first = np.full(len(regions), -1)
@@ -292,12 +299,28 @@ def _climbing(regions: np.ndarray, sc: np.ndarray, g: np.ndarray, i: np.ndarray,
     first[has] = at[k1]
     ok = np.flatnonzero((first >= 0) & (best >= threshold - CLIMB_MARGIN))
     bi, bq = i[first[ok]], q[first[ok]]
+    a, k = regions[ok, 0], regions[ok, 1]
     R, C = regions[ok, 2] + bi, regions[ok, 4] + bq
-    rm, cm = rmax[regions[ok, 1]], cmax[regions[ok, 1]]
-    up = ((bi == 0) & (R > 0)) | ((bi == nr[ok] - 1) & (R < rm)) | ((bq == 0) & (C > 0)) | ((bq == nc[ok] - 1) & (C < cm))
-    R, C, rm, cm, ok = R[up], C[up], rm[up], cm[up], ok[up]
-    return np.column_stack([regions[ok, 0], regions[ok, 1], np.maximum(R - 1, 0), np.minimum(R + 1, rm),
-                            np.maximum(C - 1, 0), np.minimum(C + 1, cm)])
+    up = ((bi == 0) & (R > 0)) | ((bi == nr[ok] - 1) & (R < rmax[k])) | ((bq == 0) & (C > 0)) \
+        | ((bq == nc[ok] - 1) & (C < cmax[k]))
+    at = [np.column_stack([a[up], k[up], R[up], C[up]])]  # (roll, level, row, column) to climb around
+    # the same window centre on the levels above and below, where nothing has scored it
+    u = (C + (w - 1) / 2 + 0.5) * spacing[k, 0]
+    v = (R + (h - 1) / 2 + 0.5) * spacing[k, 1]
+    for dk in (-1, 1):
+        k2 = k + dk
+        m = (k2 >= 0) & (k2 < len(spacing))
+        k2 = k2[m]
+        R2 = np.clip(np.rint(v[m] / spacing[k2, 1] - (h - 1) / 2 - 0.5), 0, rmax[k2]).astype(np.intp)
+        C2 = np.clip(np.rint(u[m] / spacing[k2, 0] - (w - 1) / 2 - 0.5), 0, cmax[k2]).astype(np.intp)
+        held = ((a[m][:, None] == scored[None, :, 0]) & (k2[:, None] == scored[None, :, 1])
+                & (R2[:, None] >= scored[None, :, 2]) & (R2[:, None] <= scored[None, :, 3])
+                & (C2[:, None] >= scored[None, :, 4]) & (C2[:, None] <= scored[None, :, 5])).any(axis=1)
+        at.append(np.column_stack([a[m], k2, R2, C2])[~held])
+    at = np.unique(np.concatenate(at), axis=0)
+    a, k, R, C = at.T
+    return np.column_stack([a, k, np.maximum(R - 1, 0), np.minimum(R + 1, rmax[k]), np.maximum(C - 1, 0),
+                            np.minimum(C + 1, cmax[k])])
 
 
 def _near_regions(centres: np.ndarray, widths: np.ndarray, centre_tol: float, size_tol: float, spacing: np.ndarray,
@@ -431,12 +454,14 @@ def staged_candidates(
         _, once = np.unique(key, axis=0, return_index=True)
         once = np.sort(once)
         found(reg, mg[once], lr[once], lc[once], ms[once])
+    scored = regions
     for _ in range(CLIMB_STEPS + 1):
         if not len(regions):
             break
         sc, g, i, q = _score_regions(model, regions, S, spacing)
         found(regions, *_region_maxima(regions, sc, g, i, q, threshold))
-        regions = _climbing(regions, sc, g, i, q, threshold, lh - h, lw - w)
+        regions = _climbing(regions, sc, g, i, q, threshold, spacing, lh - h, lw - w, scored, (h, w))
+        scored = np.concatenate([scored, regions])
     if not out_b:
         return np.zeros((0, 4)), np.zeros(0)
     return np.concatenate(out_b), np.concatenate(out_s)

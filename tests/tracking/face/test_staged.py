@@ -88,6 +88,28 @@ def test_climbing_reaches_a_best_window_two_pixels_from_the_hit(monkeypatch):
     assert np.allclose(found[0].box, every[0].box) and abs(found[0].score - every[0].score) < 1e-3  # ... climbing does
 
 
+def test_climbing_reaches_a_level_without_hits(monkeypatch):
+    # the cascade's hits on the astronaut's face, less those on the level of its best window (our
+    # level 8, the cascade's 4; as another draw of the cascade's training gave): the regions
+    # around the level below find it under the threshold, and climbing to the level above
+    # reaches the best window
+    img = np.ascontiguousarray(data.astronaut()[:, :, ::-1])
+    model = load_default()
+    every = detect(img, model, stride=1)
+    real = staged.cascade_hits
+
+    def fewer(*args, **kwargs):
+        j, c = real(*args, **kwargs)
+        return j[j != 4], c[j != 4]
+
+    monkeypatch.setattr(staged, "cascade_hits", fewer)
+    monkeypatch.setattr(staged, "CLIMB_STEPS", 0)
+    assert not [d for d in detect(img, model) if d.score > every[0].score - 1e-3]
+    monkeypatch.setattr(staged, "CLIMB_STEPS", 2)
+    found = detect(img, model)
+    assert np.allclose(found[0].box, every[0].box) and abs(found[0].score - every[0].score) < 1e-3
+
+
 def test_cascade_hits_cover_every_level_window():
     casc = _pass_all()
     g = np.random.default_rng(0).random((120, 160)).astype(np.float32)
