@@ -38,7 +38,7 @@ from capture.errors import InputError, ShapeError
 from tracking.face.eigenfaces import EigenfaceModel, as_grey, load_default
 from tracking.face.cascade import LBPCascade
 from tracking.face.pyramid import _local_maxima, boxes_moved, pyramid_levels, pyramid_scales
-from tracking.face.staged import resolve_first_stage, staged_candidates
+from tracking.face.staged import _near_regions, resolve_first_stage, staged_candidates
 from tracking.face.windows import (  # noqa: F401  (window_stats and window_stats_at re-exported: their old home)
     _prepared,
     _scores_at,
@@ -288,22 +288,11 @@ def _near_level(model: EigenfaceModel, level: np.ndarray, sx: float, sy: float, 
     centres, widths, thr, ctol, stol = near
     h, w = model.patch_shape
     lh, lw = level.shape
-    bw = w * sx
-    sel = (bw >= widths / stol * (1 - 1e-9)) & (bw <= widths * stol * (1 + 1e-9))
     empty = (np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros(0))
-    if not sel.any():
-        return empty
     found = {}
-    for (X, Y), bwid in zip(centres[sel], widths[sel]):
-        rad = ctol * bwid
-        # window (r, c) has its box centre at (c sx + w sx / 2, r sy + h sy / 2); one window more
-        # each side, so that every window within reach has all its neighbours scored
-        c0 = max(int(math.floor((X - rad) / sx - w / 2)) - 1, 0)
-        c1 = min(int(math.ceil((X + rad) / sx - w / 2)) + 1, lw - w)
-        r0 = max(int(math.floor((Y - rad) / sy - h / 2)) - 1, 0)
-        r1 = min(int(math.ceil((Y + rad) / sy - h / 2)) + 1, lh - h)
-        if c0 > c1 or r0 > r1:
-            continue
+    regions = _near_regions(np.asarray(centres, np.float64), np.asarray(widths, np.float64), ctol, stol,
+                            np.array([[sx, sy]]), np.array([lh - h]), np.array([lw - w]), (h, w))
+    for _, r0, r1, c0, c1 in regions.tolist():
         rr, cc = np.mgrid[r0 : r1 + 1, c0 : c1 + 1]
         sc = _scores_at(model, prepared(), rr.ravel(), cc.ravel()).reshape(rr.shape)
         lr, lc = _local_maxima(sc, thr)

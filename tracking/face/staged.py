@@ -328,7 +328,8 @@ def _near_regions(centres: np.ndarray, widths: np.ndarray, centre_tol: float, si
     """(n, 5) int (level, r0, r1, c0, c1): on each level whose window is within a factor
     ``size_tol`` of a box's width, the windows whose box centre may be within ``centre_tol`` of
     that width of the box's centre, one window more each side (so that every window within reach
-    has all its neighbours scored; as :func:`tracking.face.detect._near_level` takes them).
+    has all its neighbours scored; :func:`tracking.face.detect._near_level` scores them too, one
+    level at a time). Window (r, c) has its box centre at (c sx + w sx / 2, r sy + h sy / 2).
     ``centres``: (M, 2) box-convention x, y of the boxes in the scanned (rotated) image;
     ``widths``: (M,); ``spacing``, ``rmax``, ``cmax``: per level, as in :func:`staged_candidates`."""
     h, w = patch_shape
