@@ -9,7 +9,7 @@ levels next to it. The hits of a level
 whose squares touch form one group (found once, upright), and each group is one small region
 per roll: its level pixels are made from the image rotated by the roll exactly as
 :func:`tracking.face.pyramid.pyramid_levels` makes the whole rotated level (area averaging,
-:func:`_area_mean`), so a window's score is the one the every-window scan gives it (tested:
+:func:`_area_means`), so a window's score is the one the every-window scan gives it (tested:
 with a cascade that passes every window the candidates are the every-window scan's). All the
 regions are made, scored and searched for local maxima together (stacked one under the other,
 :func:`_score_regions`, :func:`_region_maxima`: no Python loop per region); the local maxima at or
@@ -218,12 +218,6 @@ def _area_means(S: np.ndarray, a: np.ndarray, y0: np.ndarray, ny: np.ndarray, sy
     same = ge[1:] == ge[:-1]  # differences within a region, not across two
     D = (F[1:, 1:] - F[:-1, 1:] - F[1:, :-1] + F[:-1, :-1])[same]
     return D / (sx * sy)[ge[1:][same]][:, None]
-
-
-def _area_mean(S: np.ndarray, y0: float, ny: int, sy: float, x0: float, nx: int, sx: float) -> np.ndarray:
-    """(ny, nx) float64: :func:`_area_means` of one region of the image whose integral image is
-    ``S`` ((H + 1, W + 1) float64)."""
-    return _area_means(S[None], np.zeros(1, np.intp), y0, np.array([ny]), sy, x0, nx, sx)
 
 
 def _groups(r: np.ndarray, c: np.ndarray, rad: int) -> np.ndarray:

@@ -58,7 +58,7 @@ def test_region_pixels_are_the_level_pixels():
         level = cv2.resize(img.astype(np.float32), (lw, lh), interpolation=cv2.INTER_AREA)
         sx, sy = 320 / lw, 240 / lh
         for r0, c0, ph, pw in ((lh // 3, lw // 4, lh // 2, lw // 2), (0, 0, lh, lw), (lh - 9, lw - 7, 9, 7)):
-            patch = staged._area_mean(S, r0 * sy, ph, sy, c0 * sx, pw, sx)
+            patch = staged._area_means(S[None], np.zeros(1, np.intp), r0 * sy, np.array([ph]), sy, c0 * sx, pw, sx)
             np.testing.assert_allclose(patch, level[r0 : r0 + ph, c0 : c0 + pw], atol=1e-5)
 
 
