@@ -407,13 +407,15 @@ def _render_cameras(plan: _Plan, f: int, noise: float, seed: int) -> list:
 _WORKER_PLAN: _Plan | None = None
 _WORKER_NOISE = 0.0
 _WORKER_SEED = 0
+_WORKER_TICKS = None  # a multiprocessing queue the board workers put a 1 on per frame rendered
 
 
-def _init_worker(options: SynthOptions) -> None:
+def _init_worker(options: SynthOptions, ticks=None) -> None:
     """Worker-process initialiser: rebuild the (deterministic) plan from the options."""
-    global _WORKER_PLAN, _WORKER_NOISE, _WORKER_SEED
+    global _WORKER_PLAN, _WORKER_NOISE, _WORKER_SEED, _WORKER_TICKS
     p, o = _resolve(options)
     _WORKER_PLAN, _WORKER_NOISE, _WORKER_SEED = _plan(p, o), float(o.noise), int(o.seed)
+    _WORKER_TICKS = ticks
 
 
 def _render_frame(f: int) -> list:
@@ -470,25 +472,71 @@ def _render_videos(plan: _Plan, folder: Path, o: SynthOptions, workers: int, pro
     return paths
 
 
-def _render_board_videos(plan: _Plan, folder: Path, o: SynthOptions, progress: bool) -> dict:
+def _write_board_videos(plan: _Plan, paths: dict, noise: float, seed: int, tick: Callable[[], None]) -> None:
+    """Render the board video of each camera in ``paths`` (name -> .mp4) and write it.
+
+    A camera's frames depend only on the seed, the frame and the camera (its background, noise
+    and blur are seeded by them), so rendering cameras apart gives the same bytes as together.
+    ``tick`` is called once per frame per camera.
+    """
     from capture.video_writer import VideoWriter
     from markerless.synthetic.boards import blur_plan, iter_board_frames
+
+    n = len(plan.board_poses)
+    fps = plan.fps if plan.n_frames == 0 else 10.0
+    writers = {name: VideoWriter(path, fps, plan.rig[name].image_size) for name, path in paths.items()}
+    for _, images in iter_board_frames(plan.rig, plan.board, plan.board_poses, seed=seed, noise_sigma=noise,
+                                       blurred=blur_plan(n, seed), cameras=list(paths)):
+        for name, img in images.items():
+            writers[name].write(img)
+            tick()
+    for w in writers.values():
+        w.close()
+
+
+def _render_board_camera(job: tuple[str, str]) -> str:
+    """One camera's board video (runs in worker processes; reads the module globals)."""
+    name, path = job
+    ticks = _WORKER_TICKS
+    _write_board_videos(_WORKER_PLAN, {name: Path(path)}, _WORKER_NOISE, _WORKER_SEED,
+                        (lambda: ticks.put(1)) if ticks is not None else (lambda: None))
+    return path
+
+
+def _render_board_videos(plan: _Plan, folder: Path, o: SynthOptions, workers: int, progress: bool) -> dict:
+    """Board videos of every camera, one camera per worker process when ``workers`` > 1."""
+    import queue
 
     folder.mkdir(parents=True, exist_ok=True)
     n = len(plan.board_poses)
     paths = {c.name: folder / f"{c.name}.mp4" for c in plan.rig.cameras}
-    writers = {c.name: VideoWriter(paths[c.name], plan.fps if plan.n_frames == 0 else 10.0, c.image_size)
-               for c in plan.rig.cameras}
-    bar = _progress(progress, n, f"rendering {n} board frames x {len(paths)} cameras")
+    bar = _progress(progress, n * len(paths), f"rendering {n} board frames x {len(paths)} cameras")
+
+    def tick():
+        if bar:
+            bar.advance(0)
+
     try:
-        for _, images in iter_board_frames(plan.rig, plan.board, plan.board_poses, seed=o.seed,
-                                           noise_sigma=o.noise, blurred=blur_plan(n, o.seed)):
-            for name, img in images.items():
-                writers[name].write(img)
-            if bar:
-                bar.advance(0)
-        for w in writers.values():
-            w.close()
+        if workers > 1 and len(paths) > 1:
+            import multiprocessing as mp
+
+            ctx = mp.get_context("spawn")  # as in _render_videos: workers rebuild the plan
+            ticks = ctx.Queue() if bar else None
+            with ctx.Pool(min(workers, len(paths)), initializer=_init_worker, initargs=(o, ticks)) as pool:
+                job = pool.map_async(_render_board_camera, [(k, str(v)) for k, v in paths.items()], chunksize=1)
+                left, idle = (n * len(paths) if ticks is not None else 0), 0
+                while left:  # every tick, even those still in a worker's queue buffer when its job ends
+                    try:
+                        ticks.get(timeout=0.2)
+                        left, idle = left - 1, 0
+                        tick()
+                    except queue.Empty:
+                        idle += 1
+                        if job.ready() and (not job.successful() or idle > 25):
+                            break
+                job.get()  # waits; re-raises a worker's error
+        else:
+            _write_board_videos(plan, paths, float(o.noise), int(o.seed), tick)
     finally:
         if bar:
             bar.stop()
@@ -543,7 +591,7 @@ def synthesize(output: str | os.PathLike, options: SynthOptions, *, overwrite: b
         if plan.frame_meshes is not None:
             videos = _render_videos(plan, tmp / "videos", o, workers, progress)
         if plan.board is not None:
-            calib = _render_board_videos(plan, tmp / "calib", o, progress)
+            calib = _render_board_videos(plan, tmp / "calib", o, workers, progress)
         truth = tmp / "truth"
         write_rig(truth / "rig.json", plan.rig)
         if plan.board is not None:

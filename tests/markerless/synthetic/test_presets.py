@@ -95,6 +95,34 @@ def test_same_seed_same_bytes_and_take_layout(tmp_path):
     assert read_rig(tmp_path / "a" / "truth" / "rig.json").names == ("cam0", "cam1")
 
 
+def test_board_videos_rendered_one_camera_per_worker_are_the_same_bytes(tmp_path, monkeypatch):
+    """Board videos go one camera per worker process; the bytes match the one-process render,
+    and the progress bar (fed by the workers through a queue) counts every camera's frames."""
+    from markerless.synthetic import presets
+
+    class Bar:
+        def __init__(self, enabled, total, label):
+            self.total, self.label, self.done, self.stopped = total, label, 0, False
+
+        def advance(self, task):
+            self.done += 1
+
+        def stop(self):
+            self.stopped = True
+
+    bars = []
+    monkeypatch.setattr(presets, "_progress", lambda *a: bars.append(Bar(*a)) or bars[-1])
+    opts = SynthOptions("calib-ring4", seed=2, cameras=3, size=(160, 120), calib_frames=4)
+    synthesize(tmp_path / "a", opts, workers=2, progress=True)
+    assert [(b.total, b.done, b.stopped) for b in bars] == [(12, 12, True)]
+    assert bars[0].label == "rendering 4 board frames x 3 cameras"
+    synthesize(tmp_path / "b", opts, workers=1)
+    ta, tb = _tree_bytes(tmp_path / "a"), _tree_bytes(tmp_path / "b")
+    assert {k for k in ta if k.startswith("calib/")} == {"calib/cam0.mp4", "calib/cam1.mp4", "calib/cam2.mp4"}
+    assert ta == tb
+    assert len({ta[f"calib/cam{i}.mp4"] for i in range(3)}) == 3
+
+
 def test_walk4_truth_joints_land_on_body_pixels(tmp_path):
     """Every projected truth joint inside the image falls on the rendered body (joints are inside it)."""
     from markerless.synthetic.raster import render
