@@ -19,7 +19,15 @@ ring neighbours (1-3 m from a camera, tilted up to 45 degrees) 0.09 or 0.07 degr
 0.3 px; the error falls as 1 / sqrt(frames), so 0.02 degrees needs about 10^4 frames, and with
 the true intrinsics held fixed 80 shared frames still give 0.01-0.03 degrees. Earlier runs of
 the ring-pairs plan: 200 frames 0.09 degrees, 1280x960 x 200 frames 0.05, 1920x1440 x 200
-frames 0.016 degrees / 0.43 px. So the ring test asserts the levels it does reach (a regression
+frames 0.016 degrees / 0.43 px. Those simulations let every corner be found, however small;
+rendered, they are not: a 1280x960 ring with a 32x24-square board (80 frames, 11.5 min to
+render) gave ArUco markers in only 10-15 views per camera, the shared views' squares being 5-12
+px, and the rig fell apart. With views whose squares are under 12 px dropped (where OpenCV's
+default minimum marker perimeter, 3 % of the image width, starts to reject them; lowering it
+found more views but mislabelled corners by up to 150 px), 1280x960 with 12x9 to 20x15-square
+boards, close, 60-degree-tilted single views, 80 frames: 0.03-0.04 degrees; 1920x1080 with a
+24x18 board: 0.005-0.042 degrees over 6 seeds (median 0.011, one over the limit), at about six
+times this take's render time. So the ring test asserts the levels it does reach (a regression
 guard) and the issue's limits are an expected failure (strict: it fails loudly once they hold).
 """
 
