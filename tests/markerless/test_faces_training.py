@@ -137,7 +137,8 @@ def test_detects_rendered_heads(background):
 
 
 def test_identifies_synthetic_people_better_than_opencv():
-    """12 Candide identities (shape units and textures differ), poses within 15 degrees."""
+    """12 Candide identities (shape units and textures differ), poses within 15 degrees, and
+    strangers turned away."""
     ids = list(range(20000, 20012))
     enrol, le = render_identity_set(ids, 6, seed=1)
     test, lt = render_identity_set(ids, 8, seed=2)
@@ -152,6 +153,11 @@ def test_identifies_synthetic_people_better_than_opencv():
     theirs = np.mean([rec.predict(np.clip(c * 255, 0, 255).astype(np.uint8))[0] == lab for c, lab in zip(test, lt)])
     assert ours >= 0.95, (ours, theirs)
     assert ours > theirs
+    # strangers: 6 identities never enrolled; the distance alone turned away 1 of 24 (session
+    # 16), the nearest / second-nearest ratio 20 of 24
+    unknown, _ = render_identity_set(list(range(20100, 20106)), 4, seed=3)
+    rejected = np.mean([name is None for name, _ in g.identify_many(unknown)])
+    assert rejected >= 0.75, (rejected, g.threshold, g.ratio_threshold)
 
 
 @pytest.mark.slow

@@ -23,10 +23,19 @@ The ordinary face space is the given model's (:class:`~tracking.face.eigenfaces.
 or else fitted to the enrolled crops. A person is represented by the mean of their crops
 (``rule="mean"``) or by their nearest crop (``rule="nearest"``).
 
-The rejection threshold is, unless given, calibrated from the enrolled crops alone: every crop's
-leave-one-out distance to its own identity is a "genuine" distance, and the threshold is
-``threshold_factor`` times their ``threshold_quantile`` quantile. Crops must be aligned like the
-detector's training crops (:func:`tracking.face.train.crop_face`); other sizes are resized.
+A face is unknown when its nearest identity is too far (the distance threshold) or not clearly
+nearer than the next one (the ratio threshold, on nearest / second-nearest distance: a stranger
+tends to sit about as far from several people, while a known face is much nearer its own). Both
+are, unless given, calibrated from the enrolled crops alone: every crop left out in turn (the
+space refitted without it) gives a "genuine" distance to its own identity and a genuine ratio of
+that to its nearest other identity; each threshold is its factor times the genuine values'
+quantile. Where strangers are easy to tell apart, the ratio threshold is loosened up to the ratio
+that 95 % of the enrolled crops exceed when their own person is removed (a stand-in for
+strangers), so known faces keep the margin. On 12 rendered Candide identities
+(bench/bench_faces.py) the distance alone turned away 4 % of strangers and kept every known face
+it named rightly; with the ratio, 83 % at the same top-1 (0.99).
+Crops must be aligned like the detector's training crops (:func:`tracking.face.train.crop_face`);
+other sizes are resized.
 """
 
 from __future__ import annotations
@@ -66,6 +75,14 @@ class FaceGallery:
         (needs a person with two crops; otherwise nothing is rejected).
     threshold_quantile, threshold_factor : float
         Calibration of the default threshold.
+    ratio_threshold : float, optional
+        Nearest / second-nearest identity distance above which a face is unknown (in (0, 1];
+        1 rejects nothing this way); default calibrated from the enrolled crops (needs two
+        identities, one of them with two crops).
+    ratio_quantile, ratio_factor : float
+        Calibration of the default ratio threshold: ``ratio_factor`` times the genuine ratios'
+        ``ratio_quantile`` quantile, or, if looser, the ratio that the enrolled crops left out
+        as strangers (their person removed) exceed with probability ``ratio_quantile``; capped at 1.
     detrend : {"plane", "mean"}
         Normalisation when no model is given.
     """
@@ -82,6 +99,9 @@ class FaceGallery:
         threshold: float | None = None,
         threshold_quantile: float = 0.95,
         threshold_factor: float = 1.25,
+        ratio_threshold: float | None = None,
+        ratio_quantile: float = 0.95,
+        ratio_factor: float = 1.05,
         detrend: str = "plane",
     ):
         if rule not in _RULES:
@@ -90,6 +110,8 @@ class FaceGallery:
             raise InputError(f"metric: expected one of {_METRICS}, got {metric!r}")
         if threshold is not None and not (threshold > 0):
             raise InputError(f"threshold: expected a positive distance, got {threshold}")
+        if ratio_threshold is not None and not (0 < ratio_threshold <= 1):
+            raise InputError(f"ratio_threshold: expected a ratio in (0, 1], got {ratio_threshold}")
         self.model = model
         if model is not None:
             self.patch_shape = tuple(model.patch_shape)
@@ -111,12 +133,16 @@ class FaceGallery:
         self.fixed_threshold = threshold
         self.threshold_quantile = float(threshold_quantile)
         self.threshold_factor = float(threshold_factor)
+        self.fixed_ratio_threshold = ratio_threshold
+        self.ratio_quantile = float(ratio_quantile)
+        self.ratio_factor = float(ratio_factor)
         self._names: list[str] = []
         self._vectors: list[np.ndarray] = []  # normalised crops (n_i, D) per name
         self._variations: np.ndarray | None = None  # intrapersonal differences from other people
         self._variations_rank = 0
         self._space: FaceSpace | None = None
         self._threshold: float | None = None
+        self._ratio_threshold: float | None = None
 
     # ------------------------------------------------------------------ enrolment
 
@@ -241,7 +267,7 @@ class FaceGallery:
         if not self._names:
             raise InputError("identify: nobody is enrolled yet; call enroll(name, crops) first")
         self._space = self._fit_space(self._vectors)
-        self._threshold = self._calibrate()
+        self._threshold, self._ratio_threshold = self._calibrate()
 
     def _embed(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """Coordinates used for distances, and (intrapersonal) the vectors themselves."""
@@ -266,32 +292,53 @@ class FaceGallery:
             dist = np.linalg.norm(z[:, None, :] - zt[None, :, :], axis=2)
         return dist.min(axis=1)
 
-    def _calibrate(self, max_crops: int = 200) -> float:
-        """Rejection threshold from leave-one-out genuine distances (the space refitted without
-        the crop left out, unless it is fixed)."""
-        if self.fixed_threshold is not None:
-            return float(self.fixed_threshold)
+    def _calibrate(self, max_crops: int = 200) -> tuple[float, float]:
+        """Distance and ratio thresholds from leave-one-out genuine distances and ratios (the
+        space refitted without the crop left out, unless it is fixed)."""
+        if self.fixed_threshold is not None and self.fixed_ratio_threshold is not None:
+            return float(self.fixed_threshold), float(self.fixed_ratio_threshold)
         pairs = [(j, k) for j, v in enumerate(self._vectors) if len(v) >= 2 for k in range(len(v))]
-        if not pairs:
-            return math.inf
         if len(pairs) > max_crops:
             rng = np.random.default_rng(0)
             pairs = [pairs[i] for i in rng.choice(len(pairs), max_crops, replace=False)]
         refit = self.metric == "intrapersonal" and self._variations is None or (self.metric != "intrapersonal" and self.model is None)
         full = self._space
+
+        def left_out(j, k):
+            """Genuine distance and ratio of crop k of person j, and its ratio as a stranger
+            (nearest / second-nearest of the others; NaN with fewer than two others)."""
+            x, rest = self._vectors[j][k : k + 1], np.delete(self._vectors[j], k, axis=0)
+            own = self._distance_to(x, rest)[0]
+            other = np.sort([self._distance_to(x, v)[0] for i, v in enumerate(self._vectors) if i != j])
+            ratio = own / other[0] if len(other) and other[0] > 0 else math.inf
+            stranger = other[0] / other[1] if len(other) >= 2 and other[1] > 0 else math.nan
+            return own, ratio, stranger
+
         genuine = []
         try:
             for j, k in pairs:
-                rest = np.delete(self._vectors[j], k, axis=0)
                 if refit:
+                    rest = np.delete(self._vectors[j], k, axis=0)
                     self._space = self._fit_space([rest if i == j else v for i, v in enumerate(self._vectors)])
-                genuine.append(self._distance_to(self._vectors[j][k : k + 1], rest)[0])
+                genuine.append(left_out(j, k))
         except InputError:  # too few crops left to refit: use the in-sample space
             self._space = full
-            genuine = [self._distance_to(self._vectors[j][k : k + 1], np.delete(self._vectors[j], k, axis=0))[0] for j, k in pairs]
+            genuine = [left_out(j, k) for j, k in pairs]
         finally:
             self._space = full
-        return float(np.quantile(genuine, self.threshold_quantile) * self.threshold_factor)
+        g = np.asarray(genuine, dtype=np.float64).reshape(-1, 3)
+        thr = math.inf if not len(g) else float(np.quantile(g[:, 0], self.threshold_quantile) * self.threshold_factor)
+        ratio = 1.0
+        if len(self._vectors) >= 2 and len(g):
+            ratio = float(np.quantile(g[:, 1], self.ratio_quantile) * self.ratio_factor)
+            if np.any(np.isfinite(g[:, 2])):  # no tighter than needed to turn away most strangers
+                ratio = max(ratio, float(np.nanquantile(g[:, 2], 1.0 - self.ratio_quantile)))
+            ratio = min(ratio, 1.0)
+        if self.fixed_threshold is not None:
+            thr = float(self.fixed_threshold)
+        if self.fixed_ratio_threshold is not None:
+            ratio = float(self.fixed_ratio_threshold)
+        return thr, ratio
 
     @property
     def threshold(self) -> float:
@@ -299,6 +346,13 @@ class FaceGallery:
         if self._space is None:
             self._fit()
         return float(self._threshold)
+
+    @property
+    def ratio_threshold(self) -> float:
+        """The nearest / second-nearest distance ratio above which a face is unknown (1: none)."""
+        if self._space is None:
+            self._fit()
+        return float(self._ratio_threshold)
 
     # ------------------------------------------------------------------ identification
 
@@ -336,9 +390,11 @@ class FaceGallery:
             if not np.all(np.isfinite(row)):
                 out.append((None, math.nan))
                 continue
-            j = int(np.argmin(row))
+            order = np.argsort(row)
+            j = int(order[0])
             dist = float(row[j])
-            out.append((self._names[j] if dist <= self._threshold else None, dist))
+            clear = len(row) < 2 or dist <= self._ratio_threshold * float(row[order[1]])
+            out.append((self._names[j] if dist <= self._threshold and clear else None, dist))
         return out
 
     def identify(self, crop) -> tuple[str | None, float]:
@@ -351,8 +407,9 @@ class FaceGallery:
         Returns
         -------
         name : str or None
-            The nearest enrolled identity, or None when its distance exceeds :attr:`threshold`
-            (an unknown face) or the crop cannot be normalised (flat or NaN; distance NaN).
+            The nearest enrolled identity, or None for an unknown face (its distance exceeds
+            :attr:`threshold`, or :attr:`ratio_threshold` times the second-nearest identity's)
+            or a crop that cannot be normalised (flat or NaN; distance NaN).
         distance : float
             Distance to the nearest identity.
         """

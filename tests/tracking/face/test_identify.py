@@ -60,6 +60,24 @@ def test_identifies_enrolled_people_and_rejects_strangers(sets, metric):
     assert name == f"p{lt[0]}" and 0 < dist <= g.threshold
 
 
+def test_the_ratio_threshold_turns_away_strangers_on_its_own(sets):
+    """With the distance threshold out of the way, the nearest / second-nearest ratio alone
+    still turns strangers away and keeps the known faces; ratio_threshold=1 switches it off."""
+    (ce, le), (ct, lt), (cu, _) = sets
+    found = {}
+    for ratio in (None, 1.0):
+        g = FaceGallery(threshold=1e9, ratio_threshold=ratio)
+        for p in np.unique(le):
+            g.enroll(f"p{p}", ce[le == p])
+        top1 = np.mean([name == f"p{lab}" for (name, _), lab in zip(g.identify_many(ct), lt)])
+        rejected = np.mean([name is None for name, _ in g.identify_many(cu)])
+        found[ratio] = (g.ratio_threshold, top1, rejected)
+    (r, top1, rejected), (r1, top1_off, rejected_off) = found[None], found[1.0]
+    assert 0.5 < r < 1.0 and r1 == 1.0
+    assert top1 >= 0.95 and top1_off >= top1
+    assert rejected >= 0.5 and rejected_off == 0.0  # 16 of 24 (ratio threshold 0.92)
+
+
 def test_top_k_and_distances_are_consistent(sets):
     (ce, le), (ct, lt), _ = sets
     g = FaceGallery()
@@ -120,3 +138,6 @@ def test_bad_input():
         g2.identify(np.zeros((2, 25, 25, 3)))
     with pytest.raises(InputError):
         FaceGallery(metric="cosine")
+    for bad in (0.0, 1.5, float("nan")):
+        with pytest.raises(InputError, match="ratio_threshold"):
+            FaceGallery(ratio_threshold=bad)
