@@ -214,6 +214,18 @@ def _console(progress: bool):
 # -- the stage -----------------------------------------------------------------------------------
 
 
+def _emptied_views(sol) -> list[str]:
+    """A warning for each board view whose corners the outlier rejection (nearly) all threw out."""
+    out = []
+    for o in range(len(sol.obs_camera)):
+        found = int(np.count_nonzero(sol.status[o] > 0))
+        thrown = int(np.count_nonzero(sol.status[o] == 2))
+        if found and thrown >= 0.9 * found:
+            out.append(f"camera {sol.names[sol.obs_camera[o]]!r}, frame {sol.frames[sol.obs_frame[o]]}: {thrown} of {found} "
+                       "corners rejected as outliers (the board misdetected or blurred there); that view adds nothing")
+    return out
+
+
 def calibrate(
     board: str | BoardSpec | None,
     sources,
@@ -368,6 +380,7 @@ def calibrate(
     # 4. solve
     lens_requested = model
     sol = solve(board, sel, model=model, intrinsics_prior=[p[:2] if p else None for p in prior], fix_intrinsics=fix)
+    warnings.extend(_emptied_views(sol))
 
     # 5. world frame
     if world_from_board is not None:

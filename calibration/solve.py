@@ -29,7 +29,12 @@ Residuals are ``projected - observed`` in pixels. Two RMS conventions are report
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
+import re
+import sys
+import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -408,6 +413,35 @@ def _disconnected_error(names, cams, unreached, reached) -> CalibrationError:
     )
 
 
+# mrcal's C code reports each outlier-rejection pass and each board view it emptied on the
+# process's stderr; the Solution holds the same facts (status), which calibrate reports by camera
+# and frame name.
+_MRCAL_CHATTER = re.compile(r"Threw out some outliers|had almost all of its points thrown out|^CHOLMOD warning")
+
+
+@contextlib.contextmanager
+def _quiet_mrcal():
+    """Hold back mrcal's progress chatter on file descriptor 2; pass any other line on to stderr."""
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError, AttributeError):  # no usable stderr: nothing to quieten
+        yield
+        return
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            text = tmp.read().decode("utf-8", errors="replace")
+            other = [line for line in text.splitlines() if line.strip() and not _MRCAL_CHATTER.search(line)]
+            if other:
+                sys.stderr.write("\n".join(other) + "\n")
+
+
 def solve(
     board: BoardSpec | str,
     cameras: Sequence[CameraDetections],
@@ -605,7 +639,8 @@ def solve(
             oi["calobject_warp"] = np.zeros(2)
         last = k == len(stages) - 1
         try:
-            mrcal.optimize(**oi, do_apply_outlier_rejection=bool(outlier_rejection and last))
+            with _quiet_mrcal():
+                mrcal.optimize(**oi, do_apply_outlier_rejection=bool(outlier_rejection and last))
         except Exception as e:  # noqa: BLE001 - mrcal raises bare exceptions
             raise CalibrationError(f"the mrcal solve failed at stage {k + 1} of {len(stages)} ({e}); cameras {', '.join(names)}") from None
 

@@ -214,3 +214,36 @@ def test_board_symmetries_are_rigid_relabellings(cols, rows):
         d0 = np.linalg.norm(obj[:, None] - obj[None], axis=-1)
         d1 = np.linalg.norm(moved[:, None] - moved[None], axis=-1)
         np.testing.assert_allclose(d0, d1, atol=1e-12)
+
+
+def test_a_view_thrown_out_is_named_and_mrcal_chatter_held_back(capfd):
+    """One camera's view of one frame scrambled (every corner 5-15 px off): the outlier rejection
+    throws it out, calibrate's warning names the camera and the frame, and mrcal's own lines
+    about its passes (written by its C code to file descriptor 2) do not reach stderr."""
+    import os
+
+    from calibration.calibrate import _emptied_views
+    from calibration.solve import _quiet_mrcal
+
+    cams = sim.stereo_rig(model="opencv5")
+    rng = np.random.default_rng(5)
+    poses = sim.board_poses(BOARD, cams, 24, rng, min_cameras=2, distance_m=(0.6, 1.5))
+    dets = sim.observe(BOARD, cams, poses, rng, noise_px=0.2)
+    shared = sorted({d.frame for d in dets[0].detections} & {d.frame for d in dets[1].detections})
+    bad = shared[len(shared) // 2]
+    views = []
+    for d in dets[1].detections:
+        if d.frame == bad:
+            off = rng.uniform(5, 15, d.corners.shape) * rng.choice([-1, 1], d.corners.shape)
+            d = Detection(d.frame, d.corners + off, d.source)
+        views.append(d)
+    dets[1] = CameraDetections("cam1", dets[1].image_size, tuple(views), dets[1].n_images, dets[1].source)
+    capfd.readouterr()
+    sol = solve(BOARD, dets, model="opencv5", check=False)
+    err = capfd.readouterr().err
+    assert "Threw out" not in err and "mrcal.c" not in err, err
+    w = _emptied_views(sol)
+    assert len(w) == 1 and w[0].startswith(f"camera 'cam1', frame {bad}:"), w
+    with _quiet_mrcal():  # anything else mrcal (or C code) says still comes through
+        os.write(2, b"mrcal.c(6674): Threw out some outliers. New count = 1/2 (50%). Going again\nsomething else\n")
+    assert capfd.readouterr().err == "something else\n"
