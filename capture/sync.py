@@ -17,6 +17,14 @@ the sense of :mod:`capture.take`: take frame ``t`` of camera ``c`` is video fram
 the best other local maximum outside the main lobe. A camera whose peak is weak, not
 clearly above the next, or at the edge of the search range is reported (``ok`` False)
 with its name rather than given a wrong offset.
+
+What the peak ratio cannot catch: motion energy matches *the same kind of motion*, not the same
+events, so a scene in which each camera sees what another saw a little earlier locks onto that
+delay. A person walking a circle inside a ring of cameras is such a scene: each camera gets the
+view its neighbour had a quarter lap before (a rendered ``walk4`` take of 8 s, true offsets 0:
+cam3 given -31 frames, the quarter lap, at peak ratio 1.63; cam1 and cam2 reported ambiguous).
+Sync those takes by audio (a clap) or by an event every camera sees at once (a flash, a jump),
+and check offsets that come out close to a fraction of the subject's path.
 """
 
 from __future__ import annotations

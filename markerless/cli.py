@@ -156,6 +156,11 @@ def sync(take: str, method: str, max_offset: int | None, dry_run: bool, as_json:
 
     Offsets are relative to the first camera: take frame t of camera c is video frame
     t + offset[c]. Cameras whose correlation peak is ambiguous are reported by name.
+
+    Motion energy matches the same kind of motion, not the same events: a person
+    circling inside a ring of cameras shows each camera its neighbour's view a
+    fraction of a lap later, and that delay can come out as a confident offset.
+    For such takes use audio (a clap) or an event all cameras see at once.
     """
     from capture.sync import sync_take
 

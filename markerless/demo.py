@@ -110,6 +110,9 @@ def run_demo(output: str | Path, take_dir: str | Path | None = None) -> dict:
     click.echo(f"   estimated {est}; truth {truth_offsets}: "
                + (f"{len(found)} camera(s) {'exact' if exact else 'WRONG'}" if found else "none estimated")
                + (f"; not determined (signal ambiguous): {', '.join(unsure)}" if unsure else ""))
+    if unsure:
+        click.echo("   (the walker circles inside the ring, so each camera sees its neighbour's motion later: motion"
+                   " energy cannot settle these, see 'markerless sync --help'; the take's own offsets are used from here on)")
     summary["steps"]["sync"] = {"estimated": est, "truth": truth_offsets, "exact": exact, "ok": res["ok"],
                                 "seconds": time.perf_counter() - t0}
 
