@@ -24,7 +24,9 @@ delay. A person walking a circle inside a ring of cameras is such a scene: each 
 view its neighbour had a quarter lap before (a rendered ``walk4`` take of 8 s, true offsets 0:
 cam3 given -31 frames, the quarter lap, at peak ratio 1.63; cam1 and cam2 reported ambiguous).
 Sync those takes by audio (a clap) or by an event every camera sees at once (a flash, a jump),
-and check offsets that come out close to a fraction of the subject's path.
+or give :func:`estimate_sync` the calibrated rig's geometry (``markerless sync --rig``): the
+cameras' motion triangulated at the true lags agrees in 3D, and at the quarter lap it does not
+(:mod:`calibration.geometric_sync`; that take then syncs to 0, 0, 0, 0).
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import av
@@ -48,6 +50,7 @@ from capture.video import VideoReader, frame_times, probe
 __all__ = [
     "CameraSync",
     "motion_energy",
+    "motion_signals",
     "audio_envelope",
     "normalized_xcorr",
     "estimate_sync",
@@ -58,6 +61,16 @@ __all__ = [
 #: Sample rate of audio envelopes, Hz.
 ENVELOPE_RATE = 1000
 _METHODS = ("auto", "motion", "audio")
+#: Fewer changed pixels than this fraction of a frame give no motion centroid.
+MIN_MOVING_FRACTION = 5e-4
+#: A rig's triangulation must prefer its lag by this factor (median track disagreement
+#: 5 or more frames away over at its best) to override or settle motion energy.
+GEO_MIN_MARGIN = 1.2
+#: Motion energy's offset is kept when within this many frames of the rig's.
+GEO_BASIN = 2
+#: The rig's margin compares its best lag with the best one this many frames away or more
+#: (:data:`calibration.geometric_sync.MARGIN_FRAMES`).
+GEO_MARGIN_FRAMES = 5
 #: Standard deviations (of the correlation of unrelated signals) a peak must reach. With
 #: 4.5, no pair of unrelated MA(1)/AR(1) noise series (90-300 samples) passed in 12000
 #: trials (a bound of 4 / sqrt(k), which ignores autocorrelation, let 2-5 % through);
@@ -126,18 +139,48 @@ def motion_energy(
     energy : (n_frames - 1,) float64, grey levels (0..255)
         ``energy[k]`` is the change from video frame ``k`` to ``k + 1``.
     """
+    return motion_signals(path, width=width, backend=backend, on_frame=on_frame)[0]
+
+
+def motion_signals(
+    path: str | os.PathLike, *, width: int = 160, backend: str = "auto", on_frame: Callable[[], None] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Motion energy and where the motion is, from consecutive grey frames.
+
+    Parameters
+    ----------
+    path, width, backend, on_frame
+        As for :func:`motion_energy`.
+
+    Returns
+    -------
+    energy : (n_frames - 1,) float64, grey levels (0..255)
+        As :func:`motion_energy`.
+    centroids : (n_frames - 1, 2) float64, pixels of the full-size video
+        Mean position of the pixels that changed from frame ``k`` to ``k + 1`` by more than
+        ``max(10, 4 x`` the frame's median change``)`` grey levels; NaN where fewer than
+        :data:`MIN_MOVING_FRACTION` of the pixels did.
+    """
     info = probe(path, backend=backend)
     scale = min(1.0, float(width) / max(1, info.width))
-    out = []
+    energy, cents = [], []
     prev = None
     with VideoReader(path, backend=backend, grey=True, scale=scale) as r:
         for g in r:
             if prev is not None:
-                out.append(cv2.absdiff(g, prev).mean())
+                d = cv2.absdiff(g, prev)
+                energy.append(d.mean())
+                moving = d > max(10.0, 4.0 * float(np.median(d)))
+                if np.count_nonzero(moving) >= MIN_MOVING_FRACTION * d.size:
+                    ys, xs = np.nonzero(moving)
+                    sx, sy = info.width / d.shape[1], info.height / d.shape[0]
+                    cents.append(((xs.mean() + 0.5) * sx - 0.5, (ys.mean() + 0.5) * sy - 0.5))
+                else:
+                    cents.append((np.nan, np.nan))
             prev = g
             if on_frame is not None:
                 on_frame()
-    return np.asarray(out, dtype=np.float64)
+    return np.asarray(energy, dtype=np.float64), np.asarray(cents, dtype=np.float64).reshape(-1, 2)
 
 
 def audio_envelope(path: str | os.PathLike, *, rate: int = ENVELOPE_RATE) -> tuple[np.ndarray, float]:
@@ -379,7 +422,7 @@ def _motion_signals(
     def one(c):
         cb = (lambda: bar.advance(tasks[c])) if bar is not None else None
         try:
-            return motion_energy(take.video(c), width=width, backend=backend, on_frame=cb)
+            return motion_signals(take.video(c), width=width, backend=backend, on_frame=cb)
         except (VideoError, CameraError) as e:
             return CameraError(f"camera '{c}': {e}") if not isinstance(e, CameraError) else e
 
@@ -412,6 +455,7 @@ def estimate_sync(
     width: int = 160,
     backend: str = "auto",
     progress: bool = False,
+    geometry: Callable[[dict, str, int], dict] | None = None,
 ) -> dict[str, CameraSync]:
     """Estimate every camera's frame offset against camera 0, with a verdict per camera.
 
@@ -432,6 +476,12 @@ def estimate_sync(
         Motion energy is computed on frames downscaled to about this width.
     progress : bool
         Show a rich progress bar per camera while computing motion energy.
+    geometry : callable, optional
+        ``geometry(centroids, reference, max_offset) -> {camera: {"offset", "margin",
+        "cost_m"}}`` with ``centroids`` ``{camera: (n, 2) pixels}`` (:func:`motion_signals`):
+        where the cameras' motion agrees in 3D, from a calibrated rig
+        (:func:`calibration.geometric_sync.triangulation_lags`). Where it is clear it settles
+        the motion-energy offsets (method ``"motion+rig"``; see :func:`_with_geometry`).
 
     Returns
     -------
@@ -487,6 +537,7 @@ def estimate_sync(
     if todo:
         sig = _motion_signals(take, [ref] + todo, backend, width, infos, progress)
         ref_sig = sig[ref]
+        curves = {}
         for c in todo:
             s = sig[c]
             prior = results.get(c)
@@ -494,21 +545,62 @@ def estimate_sync(
                 e = s if isinstance(s, Exception) else ref_sig
                 res = CameraSync(c, None, "motion", None, None, False, str(e))
             else:
-                res = _motion_one(c, ref_sig, s, fps, max_offset, min_peak, min_ratio)
+                res, curves[c] = _motion_one(c, ref_sig[0], s[0], fps, max_offset, min_peak, min_ratio)
             if prior is not None and not res.ok:
                 res = CameraSync(c, None, res.method, res.peak, res.confidence, False, f"{prior.message}; {res.message}")
             results[c] = res
+        if geometry is not None and curves:
+            cents = {c: sig[c][1] for c in [ref, *curves]}
+            geo = geometry(cents, ref, max_offset)
+            for c in curves:
+                results[c] = _with_geometry(results[c], *curves[c], geo.get(c))
     return {c: results[c] for c in cams}
+
+
+def _with_geometry(me: CameraSync, lags: np.ndarray, r: np.ndarray, sigma: float, g: dict | None) -> CameraSync:
+    """Motion energy's verdict for one camera, settled by the rig's triangulation ``g``.
+
+    ``g``: ``offset`` (the lag at which the camera's and the others' motion, triangulated with
+    the reference, agrees best), ``margin`` (how much worse the best lag 5 or more frames away
+    is) and ``cost_m`` (their median disagreement there, metres). The triangulation finds the
+    basin, good to a frame or two; the frame is the motion-energy correlation's peak within
+    :data:`GEO_BASIN` frames of it, which must stand at least ``sigma`` (the correlation's
+    noise level) above both neighbouring lags. Then that is the offset, whatever motion energy
+    chose alone. An unclear ``g`` leaves the verdict as it was; a clear one without such a
+    peak makes the camera not ``ok`` (its message gives the rig's lag).
+    """
+    c = me.camera
+    if g is None or not (np.isfinite(g.get("margin", np.nan)) and g["margin"] >= GEO_MIN_MARGIN):
+        note = "" if g is None else f" (the rig's triangulation does not settle it: margin {g.get('margin', float('nan')):.2f})"
+        return replace(me, message=me.message + note)
+    go = int(g["offset"])
+    rig = (f"the cameras' motion, triangulated, agrees best at {go}: {g['cost_m']:.3f} m apart, the best lag "
+           f"{GEO_MARGIN_FRAMES} or more frames away {g['margin']:.2f}x that")
+    rr = np.where(np.isfinite(r), r, -np.inf)
+    win = np.flatnonzero((lags >= go - GEO_BASIN) & (lags <= go + GEO_BASIN))
+    k = int(win[np.argmax(rr[win])]) if win.size else -1
+    prominence = rr[k] - max(rr[k - 1], rr[k + 1]) if 0 < k < len(rr) - 1 else -np.inf
+    if not (prominence >= sigma):
+        return CameraSync(c, None, "motion+rig", me.peak, me.confidence, False,
+                          f"camera '{c}': {rig}, but motion energy has no clear peak within {GEO_BASIN} frames of it; "
+                          "sync it by hand (or by audio)", None)
+    off = int(lags[k])
+    msg = f"camera '{c}': offset {off} from motion energy (peak {rr[k]:.2f}, {prominence / sigma:.1f} noise levels over its neighbours) and the rig ({rig})"
+    if me.ok and me.offset != off:
+        msg += f"; motion energy alone gave {me.offset}, where the triangulated motion does not agree"
+    return CameraSync(c, off, "motion+rig", float(rr[k]), me.confidence, True, msg, None)
 
 
 def _finite(x: float) -> float | None:
     return float(x) if np.isfinite(x) else None
 
 
-def _motion_one(c, ref_sig, sig, fps, max_offset, min_peak, min_ratio) -> CameraSync:
-    """Verdict for camera ``c`` from motion energies ``sig`` (its own) and ``ref_sig`` (camera 0)."""
+def _motion_one(c, ref_sig, sig, fps, max_offset, min_peak, min_ratio) -> tuple[CameraSync, tuple]:
+    """Verdict for camera ``c`` from motion energies ``sig`` (its own) and ``ref_sig`` (camera 0),
+    and the correlation per lag it came from with its noise level, ``(lags, r, sigma)`` (the
+    standard deviation of the correlation of unrelated signals like these, Bartlett)."""
     if len(sig) < 3 or len(ref_sig) < 3:
-        return CameraSync(c, None, "motion", None, None, False, f"camera '{c}': too few frames to sync")
+        return CameraSync(c, None, "motion", None, None, False, f"camera '{c}': too few frames to sync"), (np.zeros(0, int), np.zeros(0), np.inf)
     lag_cap = min(max_offset, len(sig) + len(ref_sig) - 3)
     min_ov = max(3, min(len(sig), len(ref_sig)) // 2)
     hp = max(5, int(round(0.3 * fps)) | 1)  # removes drifts slower than ~1/3 s
@@ -518,7 +610,8 @@ def _motion_one(c, ref_sig, sig, fps, max_offset, min_peak, min_ratio) -> Camera
     exact = lag + vertex
     need = _significant_peak(min_peak, hs, hr, lag, acf_lags=max(10, int(2 * fps)))
     ok, msg = _judge(c, "motion", lag, peak, ratio, edge, need, min_ratio, exact=exact)
-    return CameraSync(c, lag if ok else None, "motion", _finite(peak), _finite(ratio), ok, msg, float(exact))
+    sigma = _significant_peak(0.0, hs, hr, lag, acf_lags=max(10, int(2 * fps))) / Z_MIN
+    return CameraSync(c, lag if ok else None, "motion", _finite(peak), _finite(ratio), ok, msg, float(exact)), (lags, r, sigma)
 
 
 def _audio_one(c, ref_sig, sig, fps, max_offset, min_peak, min_ratio) -> CameraSync:
@@ -565,6 +658,7 @@ def sync_take(
     write: bool = True,
     force: bool = False,
     progress: bool = False,
+    geometry: Callable[[dict, str, int], dict] | None = None,
 ) -> dict:
     """Estimate a take's frame offsets and write them into ``folder/take.json``.
 
@@ -575,7 +669,7 @@ def sync_take(
     ----------
     folder : path-like
         The take folder.
-    method, max_offset
+    method, max_offset, geometry
         As for :func:`estimate_sync`.
     write : bool
         False: estimate only (``--dry-run``).
@@ -593,7 +687,7 @@ def sync_take(
     """
     folder = Path(folder)
     take = Take.open(folder, require_videos=False)
-    res = estimate_sync(take, max_offset=max_offset, method=method, progress=progress)
+    res = estimate_sync(take, max_offset=max_offset, method=method, progress=progress, geometry=geometry)
     ok = all(r.ok for r in res.values())
     bad = [c for c, r in res.items() if not r.ok]
     path = folder / "take.json"

@@ -149,9 +149,12 @@ def calibrate(board, cameras, take, output, model, world_from_board, every, intr
 @click.argument("take", type=click.Path(exists=True, file_okay=False))
 @click.option("--method", type=click.Choice(["auto", "motion", "audio"]), default="auto", show_default=True, help="Signal to cross-correlate: motion energy, audio (needs a track in every video), or audio when available.")
 @click.option("--max-offset", type=int, default=None, help="Largest offset to search, in frames (default: a quarter of the shortest video).")
+@click.option("--rig", "rig_path", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="A calibrated rig.json with every camera of the take: motion-energy offsets are then checked, "
+                   "and settled, by where the cameras' motion agrees in 3D (needs 3 or more cameras).")
 @click.option("--dry-run", is_flag=True, help="Estimate and print, but do not write take.json.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
-def sync(take: str, method: str, max_offset: int | None, dry_run: bool, as_json: bool) -> None:
+def sync(take: str, method: str, max_offset: int | None, rig_path: str | None, dry_run: bool, as_json: bool) -> None:
     """Estimate frame offsets between the cameras of TAKE and write them into take.json.
 
     Offsets are relative to the first camera: take frame t of camera c is video frame
@@ -160,11 +163,29 @@ def sync(take: str, method: str, max_offset: int | None, dry_run: bool, as_json:
     Motion energy matches the same kind of motion, not the same events: a person
     circling inside a ring of cameras shows each camera its neighbour's view a
     fraction of a lap later, and that delay can come out as a confident offset.
-    For such takes use audio (a clap) or an event all cameras see at once.
+    For such takes use audio (a clap) or an event all cameras see at once, or
+    give the calibrated rig (--rig): the offsets are then the lags at which the
+    cameras' motion, triangulated, agrees.
     """
     from capture.sync import sync_take
 
-    result = sync_take(take, method=method, max_offset=max_offset, write=not dry_run)
+    geometry = None
+    if rig_path is not None:
+        from functools import partial
+
+        from calibration.geometric_sync import triangulation_lags
+        from calibration.rig import read_rig
+
+        from capture.errors import InputError
+        from capture.take import Take
+
+        rig = read_rig(rig_path)
+        missing = [c for c in Take.open(take, require_videos=False).cameras if c not in rig.names]
+        if missing:
+            raise InputError(f"{rig_path}: no camera {', '.join(repr(c) for c in missing)} of the take (it has "
+                             f"{', '.join(rig.names)}); calibrate the take's cameras, or name them alike")
+        geometry = partial(triangulation_lags, rig)
+    result = sync_take(take, method=method, max_offset=max_offset, write=not dry_run, geometry=geometry)
     _print_result(result, as_json)
     if not result.get("ok", False):
         from capture.errors import CameraError

@@ -13,7 +13,18 @@ from hypothesis import strategies as st
 
 import capture.jsonfile
 from capture.errors import CameraError, InputError
-from capture.sync import _motion_one, _pick_peak, audio_envelope, estimate_offsets, estimate_sync, motion_energy, normalized_xcorr, sync_take
+from capture.sync import (
+    GEO_BASIN,
+    _motion_one,
+    _pick_peak,
+    audio_envelope,
+    estimate_offsets,
+    estimate_sync,
+    motion_energy,
+    motion_signals,
+    normalized_xcorr,
+    sync_take,
+)
 from capture.take import Take
 
 TRUE = {"a": 0, "b": 7, "c": -12}
@@ -82,7 +93,7 @@ def test_unrelated_signals_are_never_reported_as_synced():
         n = int(rng.integers(80, 300))
         w = rng.normal(size=(2, n + 1))
         a, b = w[0, 1:] + w[0, :-1], w[1, 1:] + w[1, :-1]  # like frame-difference noise
-        passed += _motion_one("x", a, b, 30.0, n // 4, 0.3, 1.3).ok
+        passed += _motion_one("x", a, b, 30.0, n // 4, 0.3, 1.3)[0].ok
     assert passed == 0
 
 
@@ -91,7 +102,7 @@ def test_related_signals_sync_with_noise():
     events = np.convolve(rng.exponential(size=400) * (rng.random(400) < 0.2), np.ones(4), "same")
     ref = events[50:250] + rng.normal(0, 0.3, 200)
     cam = 0.5 * events[41:241] + rng.normal(0, 0.3, 200)  # cam[u] = ref[u - 9] in events
-    res = _motion_one("x", ref, cam, 30.0, 40, 0.3, 1.3)
+    res, _ = _motion_one("x", ref, cam, 30.0, 40, 0.3, 1.3)
     assert res.ok and res.offset == 9
 
 
@@ -114,6 +125,41 @@ def test_motion_sync_recovers_the_offsets_exactly(sync_take_dir):
         assert res[c].method == "motion" and res[c].ok
         assert res[c].peak > 0.45 and res[c].confidence > 1.3
         assert abs(res[c].offset_exact - TRUE[c]) < 0.3
+
+
+def test_motion_signals_centroids_follow_the_moving_shapes(sync_take_dir):
+    e, c = motion_signals(sync_take_dir / "videos" / "a.mp4")
+    assert np.array_equal(e, motion_energy(sync_take_dir / "videos" / "a.mp4"))
+    assert c.shape == (119, 2)
+    ok = np.isfinite(c[:, 0])
+    assert ok.mean() > 0.9 and np.all(c[ok] >= -0.5) and np.all(c[ok, 0] < 320) and np.all(c[ok, 1] < 240)
+    assert np.nanstd(c[:, 0]) > 5.0  # it moves with the shapes
+
+
+def test_a_clear_rig_geometry_settles_the_offsets(sync_take_dir):
+    """With a rig that clearly prefers lags (a stub here), the offset is the motion-energy peak
+    within GEO_BASIN frames of the rig's lag (tests/markerless/test_sync_with_rig.py has it
+    override what motion energy chose alone); where no such peak stands out, the camera is not
+    synced; an unclear rig leaves motion energy's verdicts as they were."""
+    take = Take.open(sync_take_dir)
+    seen = {}
+
+    def clear(cents, ref, max_offset, shift=0):
+        seen.update(ref=ref, cams=sorted(cents), n=len(cents["a"]), max_offset=max_offset)
+        return {c: {"offset": TRUE[c] + shift, "margin": 2.0, "cost_m": 0.01} for c in cents if c != ref}
+
+    res = estimate_sync(take, method="motion", geometry=clear)
+    assert seen == {"ref": "a", "cams": ["a", "b", "c"], "n": 119, "max_offset": 30}
+    assert {c: r.offset for c, r in res.items()} == TRUE
+    assert all(res[c].ok and res[c].method == "motion+rig" and "motion energy alone" not in res[c].message for c in "bc")
+    res = estimate_sync(take, method="motion", geometry=lambda *a: clear(*a, shift=GEO_BASIN))
+    assert {c: r.offset for c, r in res.items()} == TRUE  # motion energy's exact frame within the basin
+    res = estimate_sync(take, method="motion", geometry=lambda *a: clear(*a, shift=10))
+    for c in "bc":  # a clear rig lag where motion energy has no peak: not settled, never a guess
+        assert not res[c].ok and res[c].offset is None and "no clear peak within 2 frames" in res[c].message
+    unclear = estimate_sync(take, method="motion", geometry=lambda cents, ref, m: {c: {"offset": 3, "margin": 1.05, "cost_m": 0.2} for c in cents if c != ref})
+    assert {c: r.offset for c, r in unclear.items()} == TRUE
+    assert all(unclear[c].method == "motion" and "does not settle it" in unclear[c].message for c in "bc")
 
 
 def test_offsets_are_take_frame_semantics(sync_take_dir, synth):
