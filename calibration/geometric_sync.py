@@ -23,7 +23,6 @@ per lag) and motion energy has no clear peak there: those cameras stay unsynced.
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Mapping
 
 import numpy as np
@@ -36,6 +35,11 @@ __all__ = ["triangulation_lags", "MARGIN_FRAMES"]
 #: The margin compares the best lag with the best one at least this many frames away.
 MARGIN_FRAMES = 5
 _MIN_FRAMES = 20
+#: The search's bounds: lags within +-MAX_LAG frames (a wider true offset then has no clear
+#: minimum, so nothing is settled) and at most MAX_SAMPLES reference frames, evenly spread.
+MAX_LAG = 300
+MAX_SAMPLES = 200
+_NO_MOTION_M = 1.0e3  # the disagreement given to a sample where a camera saw no motion, metres
 
 
 def _rays(rig: Rig, name: str, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -72,7 +76,8 @@ def triangulation_lags(rig: Rig, centroids: Mapping[str, np.ndarray], reference:
     reference : str
         The camera the lags are relative to.
     max_offset : int
-        Largest |lag| searched, frames.
+        Largest |lag| searched, frames (at most :data:`MAX_LAG`; less when the take is too
+        short to leave 20 samples at every lag).
 
     Returns
     -------
@@ -95,7 +100,7 @@ def triangulation_lags(rig: Rig, centroids: Mapping[str, np.ndarray], reference:
     others = [c for c in names if c != reference]
     if reference not in names or len(others) < 2:
         return {}
-    M = int(max_offset)
+    M = min(int(max_offset), MAX_LAG)
     n = min(len(centroids[c]) for c in names)
     t = np.arange(M, n - M)
     if t.size < _MIN_FRAMES:
@@ -103,23 +108,24 @@ def triangulation_lags(rig: Rig, centroids: Mapping[str, np.ndarray], reference:
         t = np.arange(M, n - M)
         if t.size < _MIN_FRAMES:
             return {}
+    if t.size > MAX_SAMPLES:
+        t = t[np.linspace(0, t.size - 1, MAX_SAMPLES).round().astype(int)]
     lags = np.arange(-M, M + 1)
     o0, d0 = _rays(rig, reference, centroids[reference][t])
     tracks = {}
     for c in others:
         oc, dc = _rays(rig, c, centroids[c])
         idx = t[None, :] + lags[:, None]  # (L, T) samples of camera c
-        tracks[c] = _midpoints(o0, d0[None], oc, dc[idx])  # (L, T, 3)
+        tracks[c] = _midpoints(o0, d0[None], oc, dc[idx]).astype(np.float32)  # (L, T, 3)
     pair_cost = {}
     for i, a in enumerate(others):
         for b in others[i + 1 :]:
-            C = np.empty((lags.size, lags.size))
+            C = np.empty((lags.size, lags.size), dtype=np.float32)
             for k in range(lags.size):
-                dist = np.linalg.norm(tracks[a][k][None] - tracks[b], axis=-1)  # (L_b, T), NaN: no motion
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore", RuntimeWarning)  # lags where nothing overlaps: inf below
-                    C[k] = np.nanmedian(dist, axis=1)
-            C[~np.isfinite(C)] = np.inf
+                diff = tracks[a][k][None] - tracks[b]  # (L_b, T, 3), NaN where either camera saw no motion
+                dist = np.sqrt(np.einsum("ltj,ltj->lt", diff, diff))
+                # a sample without motion counts as a disagreement (plain median: no NaN sorting)
+                C[k] = np.median(np.where(np.isfinite(dist), dist, _NO_MOTION_M), axis=1)
             pair_cost[(a, b)] = C
             pair_cost[(b, a)] = C.T
 

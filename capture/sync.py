@@ -579,7 +579,7 @@ def _with_geometry(me: CameraSync, lags: np.ndarray, r: np.ndarray, sigma: float
     rr = np.where(np.isfinite(r), r, -np.inf)
     win = np.flatnonzero((lags >= go - GEO_BASIN) & (lags <= go + GEO_BASIN))
     k = int(win[np.argmax(rr[win])]) if win.size else -1
-    prominence = rr[k] - max(rr[k - 1], rr[k + 1]) if 0 < k < len(rr) - 1 else -np.inf
+    prominence = rr[k] - max(rr[k - 1], rr[k + 1]) if 0 < k < len(rr) - 1 and np.isfinite(rr[[k - 1, k + 1]]).all() else -np.inf
     if not (prominence >= sigma):
         return CameraSync(c, None, "motion+rig", me.peak, me.confidence, False,
                           f"camera '{c}': {rig}, but motion energy has no clear peak within {GEO_BASIN} frames of it; "
