@@ -553,6 +553,10 @@ def estimate_sync(
             cents = {c: sig[c][1] for c in [ref, *curves]}
             geo = geometry(cents, ref, max_offset)
             for c in curves:
+                if not geo:
+                    results[c] = replace(results[c], message=results[c].message + " (the rig was not used: it needs 3 or more "
+                                         "cameras with motion and at least 20 frames at every lag searched)")
+                    continue
                 results[c] = _with_geometry(results[c], *curves[c], geo.get(c))
     return {c: results[c] for c in cams}
 

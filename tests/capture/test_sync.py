@@ -160,6 +160,8 @@ def test_a_clear_rig_geometry_settles_the_offsets(sync_take_dir):
     unclear = estimate_sync(take, method="motion", geometry=lambda cents, ref, m: {c: {"offset": 3, "margin": 1.05, "cost_m": 0.2} for c in cents if c != ref})
     assert {c: r.offset for c, r in unclear.items()} == TRUE
     assert all(unclear[c].method == "motion" and "does not settle it" in unclear[c].message for c in "bc")
+    unused = estimate_sync(take, method="motion", geometry=lambda *a: {})  # e.g. two cameras
+    assert {c: r.offset for c, r in unused.items()} == TRUE and all("rig was not used" in unused[c].message for c in "bc")
 
 
 def test_offsets_are_take_frame_semantics(sync_take_dir, synth):
