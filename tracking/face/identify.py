@@ -314,7 +314,7 @@ class FaceGallery:
             stranger = other[0] / other[1] if len(other) >= 2 and other[1] > 0 else math.nan
             return own, ratio, stranger
 
-        genuine = []
+        genuine, in_sample = [], False
         try:
             for j, k in pairs:
                 if refit:
@@ -322,14 +322,16 @@ class FaceGallery:
                     self._space = self._fit_space([rest if i == j else v for i, v in enumerate(self._vectors)])
                 genuine.append(left_out(j, k))
         except InputError:  # too few crops left to refit: use the in-sample space
-            self._space = full
+            self._space, in_sample = full, True
             genuine = [left_out(j, k) for j, k in pairs]
         finally:
             self._space = full
         g = np.asarray(genuine, dtype=np.float64).reshape(-1, 3)
         thr = math.inf if not len(g) else float(np.quantile(g[:, 0], self.threshold_quantile) * self.threshold_factor)
         ratio = 1.0
-        if len(self._vectors) >= 2 and len(g):
+        # in-sample ratios run far below held-out ones (0.33 against 0.75 median on the Candide
+        # set): from them the threshold would turn away known faces, so none is set
+        if len(self._vectors) >= 2 and len(g) and not in_sample:
             ratio = float(np.quantile(g[:, 1], self.ratio_quantile) * self.ratio_factor)
             if np.any(np.isfinite(g[:, 2])):  # no tighter than needed to turn away most strangers
                 ratio = max(ratio, float(np.nanquantile(g[:, 2], 1.0 - self.ratio_quantile)))

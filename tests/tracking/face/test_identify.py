@@ -8,6 +8,8 @@ tests/markerless/test_faces_training.py.
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 import pytest
@@ -76,6 +78,17 @@ def test_the_ratio_threshold_turns_away_strangers_on_its_own(sets):
     assert 0.5 < r < 1.0 and r1 == 1.0
     assert top1 >= 0.95 and top1_off >= top1
     assert rejected >= 0.5 and rejected_off == 0.0  # 16 of 24 (ratio threshold 0.92)
+
+
+def test_no_ratio_threshold_from_in_sample_ratios():
+    """Two crops per person: leaving one out leaves too few to refit the intrapersonal space, so
+    the calibration falls back to the in-sample space, whose ratios run far too low; no ratio
+    threshold is set from them (the distance threshold still is)."""
+    ce, le = people(2, 2, seed=1)
+    g = FaceGallery()
+    for p in range(2):
+        g.enroll(str(p), ce[le == p])
+    assert g.ratio_threshold == 1.0 and math.isfinite(g.threshold)
 
 
 def test_top_k_and_distances_are_consistent(sets):
