@@ -612,9 +612,9 @@ def _motion_one(c, ref_sig, sig, fps, max_offset, min_peak, min_ratio) -> tuple[
     lags, r = normalized_xcorr(hs, hr, lag_cap, min_overlap=min_ov)
     lag, peak, ratio, edge, vertex = _pick_peak(lags, r)
     exact = lag + vertex
-    need = _significant_peak(min_peak, hs, hr, lag, acf_lags=max(10, int(2 * fps)))
-    ok, msg = _judge(c, "motion", lag, peak, ratio, edge, need, min_ratio, exact=exact)
-    sigma = _significant_peak(0.0, hs, hr, lag, acf_lags=max(10, int(2 * fps))) / Z_MIN
+    bound = _significant_peak(0.0, hs, hr, lag, acf_lags=max(10, int(2 * fps)))  # Z_MIN noise levels
+    ok, msg = _judge(c, "motion", lag, peak, ratio, edge, max(min_peak, bound), min_ratio, exact=exact)
+    sigma = bound / Z_MIN
     return CameraSync(c, lag if ok else None, "motion", _finite(peak), _finite(ratio), ok, msg, float(exact)), (lags, r, sigma)
 
 
