@@ -1,0 +1,171 @@
+"""A first head pose from the face detector: box -> eyes and mouth -> Candide pose.
+
+The eigenface detector's box is the window of a face crop aligned like scikit-image's
+``lfw_subset`` faces, whose eye centres and mouth centre sit at fixed places in the crop
+(``CROP_LANDMARKS``), so a box gives the three landmarks (:func:`box_landmarks`); the eye
+centres are then refined on the image's gradients (:func:`~tracking.face.tracker.eyes.eye_centre`).
+The model's matching points are the pupils (means of the iris vertices) and the mouth centre
+(the mean of the lip mid-points 7 and 8), as the detector's training crops were aligned.
+
+One camera (:func:`pose_from_landmarks`): the face is taken to look at the camera, rolled as its
+eye line, at the depth where the model's pupils are as far apart as the image's (the metric
+convention of :func:`tracking.face.candide.metric_scale` makes that a depth in metres). Several
+calibrated cameras (:func:`pose_from_views`): the landmarks seen in two or more are triangulated
+and the model's three points aligned to them (Kabsch), which also measures the face's size.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from calibration.camera import Camera
+from capture.errors import InputError
+from tracking.face.train import CROP_LANDMARKS  # the detector's crop convention
+from tracking.face.tracker.eyes import eye_centre
+from tracking.face.tracker.geometry import HeadPose
+from tracking.face.tracker.shaped import ShapedFace
+
+__all__ = ["box_landmarks", "refine_eyes", "model_landmarks", "pose_from_landmarks", "pose_from_views",
+           "PUPIL_LEFT", "PUPIL_RIGHT", "MOUTH_CENTRE"]
+
+#: Candide vertices whose mean is the subject's left pupil / right pupil / mouth centre.
+PUPIL_LEFT: tuple[int, ...] = (67, 68, 71, 72)
+PUPIL_RIGHT: tuple[int, ...] = (69, 70, 73, 74)
+MOUTH_CENTRE: tuple[int, ...] = (7, 8)
+_CROP = 25.0
+
+
+def box_landmarks(box) -> np.ndarray:
+    """Image-left eye, image-right eye and mouth centre implied by a detection box.
+
+    Parameters
+    ----------
+    box : (x, y, w, h) pixels, the detector's box (OpenCV ``Rect`` convention)
+
+    Returns
+    -------
+    (3, 2) float64, pixels (pixel-centre coordinates)
+    """
+    x, y, w, h = (float(v) for v in box)
+    c = np.array([x + w / 2 - 0.5, y + h / 2 - 0.5])
+    return c + (np.asarray(CROP_LANDMARKS, dtype=np.float64) - (_CROP - 1) / 2) * np.array([w, h]) / _CROP
+
+
+def refine_eyes(grey: np.ndarray, landmarks: np.ndarray, box_width: float, *, max_shift: float = 0.08) -> np.ndarray:
+    """Move the two eye landmarks onto the iris centres found nearby.
+
+    Parameters
+    ----------
+    grey : (H, W) float32 grey image
+    landmarks : (3, 2) float64, pixels (eyes, mouth)
+    box_width : float, pixels (the detection box's width: sets the search region)
+    max_shift : float
+        An eye moves at most this fraction of the box width (a centre found further off is
+        taken for a mistake: glasses, hair, a closed eye).
+
+    Returns
+    -------
+    (3, 2) float64, pixels
+    """
+    out = np.array(landmarks, dtype=np.float64)
+    r = 0.15 * box_width
+    for i in range(2):
+        e = out[i]
+        c, strength = eye_centre(grey, (e[0] - r, e[1] - 0.7 * r, e[0] + r, e[1] + 0.7 * r))
+        if np.all(np.isfinite(c)) and np.linalg.norm(c - e) <= max_shift * box_width and strength > 0.05:
+            out[i] = c
+    return out
+
+
+def model_landmarks(face: ShapedFace, au=None) -> np.ndarray:
+    """The model's subject-left pupil, subject-right pupil and mouth centre, (3, 2... 3) model units."""
+    v = face.vertices(au)
+    return np.stack([v[list(PUPIL_LEFT)].mean(0), v[list(PUPIL_RIGHT)].mean(0), v[list(MOUTH_CENTRE)].mean(0)])
+
+
+def pose_from_landmarks(landmarks: np.ndarray, camera: Camera, face: ShapedFace) -> HeadPose:
+    """A frontal head pose (world frame) that puts the model's pupils and mouth on three landmarks.
+
+    Parameters
+    ----------
+    landmarks : (3, 2) float64, pixels: image-left eye, image-right eye, mouth centre
+    camera : Camera
+    face : ShapedFace (its scale sets the depth)
+
+    Returns
+    -------
+    HeadPose, world frame
+    """
+    lm = np.asarray(landmarks, dtype=np.float64)
+    if lm.shape != (3, 2) or not np.all(np.isfinite(lm)):
+        raise InputError(f"pose_from_landmarks: expected finite (3, 2) landmarks, got {lm.shape}")
+    el, er = lm[0], lm[1]
+    th = np.arctan2(er[1] - el[1], er[0] - el[0])
+    c, s = np.cos(th), np.sin(th)
+    # model +x (subject's left) -> image right, +y (up) -> image up, +z (out of the face) -> towards the camera
+    R_cam_model = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ np.diag([1.0, -1.0, -1.0])
+    pts = model_landmarks(face) * face.scale
+    d_m = float(np.linalg.norm(pts[0] - pts[1]))
+    rays = camera.unproject(lm)
+    rays = rays / rays[:, 2:3]
+    d_n = float(np.linalg.norm(rays[0] - rays[1]))  # in normalised coordinates, distortion removed
+    if not d_n > 0:
+        raise InputError("pose_from_landmarks: the two eye landmarks coincide")
+    Z = d_m / d_n
+    t_cam = Z * rays.mean(axis=0) - R_cam_model @ pts.mean(axis=0)
+    Rcw = camera.R_cam_world
+    return HeadPose(Rcw.T @ R_cam_model, Rcw.T @ (t_cam - camera.rt_cam_world[3:]))
+
+
+def _triangulate(rays_world: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """Least-squares point closest to rays (origin, unit direction)."""
+    A = np.zeros((3, 3))
+    b = np.zeros(3)
+    for o, d in rays_world:
+        P = np.eye(3) - np.outer(d, d)
+        A += P
+        b += P @ o
+    return np.linalg.solve(A, b)
+
+
+def pose_from_views(landmarks: Mapping[str, np.ndarray], cameras: Mapping[str, Camera],
+                    face: ShapedFace) -> tuple[HeadPose, float | None]:
+    """Head pose from the landmarks of several calibrated cameras.
+
+    Parameters
+    ----------
+    landmarks : {camera name: (3, 2) float64 pixels}
+        Per camera, image-left eye, image-right eye, mouth centre.
+    cameras : {camera name: Camera}
+    face : ShapedFace
+
+    Returns
+    -------
+    pose : HeadPose, world frame
+    scale : float or None
+        Metres per model unit measured from the triangulated landmarks (None with one camera).
+    """
+    names = [n for n in landmarks if n in cameras]
+    if not names:
+        raise InputError("pose_from_views: no landmarks in a known camera")
+    if len(names) == 1:
+        return pose_from_landmarks(landmarks[names[0]], cameras[names[0]], face), None
+    # subject's left eye is the image-right one in every camera facing the face
+    order = (1, 0, 2)
+    X = np.zeros((3, 3))
+    for k in range(3):
+        rays = []
+        for n in names:
+            o, d = cameras[n].rays_world(np.asarray(landmarks[n], dtype=np.float64)[order[k]][None])
+            rays.append((o, d[0]))
+        X[k] = _triangulate(rays)
+    P = model_landmarks(face)
+    s = float(np.linalg.norm(X[0] - X[1]) / np.linalg.norm(P[0] - P[1]))
+    Xc, Pc = X - X.mean(0), s * (P - P.mean(0))
+    U, _, Vt = np.linalg.svd(Pc.T @ Xc)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    R = (U @ D @ Vt).T
+    t = X.mean(0) - R @ (s * P.mean(0))
+    return HeadPose(R, t), s

@@ -1,0 +1,332 @@
+"""The frame-by-frame tracker: find the face, follow it, notice when it is lost, find it again.
+
+:class:`FaceTracker` is a small state machine over the frames of one take (all its cameras at
+once):
+
+- *searching*: the eigenface detector looks at every camera's frame (every
+  ``TrackerSettings.detect_every`` frames); a face found starts a track
+  (:mod:`tracking.face.tracker.initialise`: eyes and mouth from the box, refined eyes, a frontal
+  pose, or triangulated with several cameras). The first start builds the face's appearance
+  from that frame; a later one (after a loss) fits the new frame against the appearance learnt so
+  far, from the detector's pose, and accepts it only if the fit is confident.
+- *tracking*: the pose is predicted from the last two frames (constant velocity), the regions of
+  interest and the occluded samples are taken at the prediction, and the frame is fitted
+  (:func:`~tracking.face.tracker.solver.fit_frame`). Its statistics give the confidence and the
+  lost-track test (:mod:`tracking.face.tracker.lost`); a lost frame is reported untracked and the
+  tracker goes back to searching.
+
+Confident frames feed the appearance (:class:`~tracking.face.tracker.appearance.TextureMemory`):
+every few frames their textures are kept and the albedo refitted, so the model learns the face
+under the take's changing light.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from calibration.camera import Camera
+from capture.errors import InputError
+from tracking.face.detect import detect  # the eigenface detector's public entry point
+from tracking.face.tracker.appearance import Appearance, TextureMemory
+from tracking.face.tracker.geometry import HeadPose
+from tracking.face.tracker.image import PreparedFrame, as_grey01, prepare_frame
+from tracking.face.tracker.initialise import box_landmarks, pose_from_views, refine_eyes
+from tracking.face.tracker.lost import Assessment, ResidualHistory, assess
+from tracking.face.tracker.photometric import initial_light, sh_basis
+from tracking.face.tracker.projection import camera_arrays, facing, project_samples
+from tracking.face.tracker.shaped import ShapedFace, shaped_face
+from tracking.face.tracker.solver import FaceState, FitResult, Priors, ViewInput, fit_frame, image_level_for, view_residuals
+from tracking.face.tracker.visibility import occluded
+
+__all__ = ["TrackerSettings", "FrameResult", "FaceTracker"]
+
+
+@dataclass(frozen=True)
+class TrackerSettings:
+    """Settings of :class:`FaceTracker`.
+
+    Attributes
+    ----------
+    detect_every : int
+        While searching, run the detector on every n-th frame.
+    min_face_px : float
+        Smallest face box the detector looks for, pixels.
+    pyramid_levels : int
+        Image pyramid levels prepared per frame.
+    memory_every : int
+        Keep a confident frame's texture every n frames.
+    memory_confidence : float
+        Confidence a frame needs to join the appearance memory.
+    restart_confidence : float
+        Confidence a re-found face's first fit needs to resume tracking.
+    priors : Priors
+        The per-frame fit's priors.
+    measure_scale : bool
+        With two or more cameras, set the face's metric size from its triangulated eyes when it is
+        first found (otherwise the model's metric convention, ``eye_corner_distance_m``, holds).
+    """
+
+    detect_every: int = 1
+    min_face_px: float = 40.0
+    pyramid_levels: int = 3
+    memory_every: int = 3
+    memory_confidence: float = 0.7
+    restart_confidence: float = 0.5
+    priors: Priors = Priors()
+    measure_scale: bool = True
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """One frame's outcome.
+
+    Attributes
+    ----------
+    tracked : bool
+    pose : HeadPose or None (world frame)
+    au : (A,) float64 or None, over the face's ``au_keys``
+    confidence : float in [0, 1] (0 when untracked)
+    reason : str
+        Why the frame is untracked (empty when tracked).
+    """
+
+    tracked: bool
+    pose: HeadPose | None
+    au: np.ndarray | None
+    confidence: float
+    reason: str = ""
+
+
+def _rotvec(R: np.ndarray) -> np.ndarray:
+    c = np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)
+    th = math.acos(c)
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    return 0.5 * w if th < 1e-9 else th / (2 * math.sin(th)) * w
+
+
+class FaceTracker:
+    """Track one face through the frames of a take (see the module docstring).
+
+    Parameters
+    ----------
+    cameras : sequence of Camera
+        The take's cameras (calibrated; one camera gives pose in its own metric convention).
+    face : ShapedFace
+        The model with the take's shape and scale.
+    settings : TrackerSettings
+    detector : callable (image, min_size) -> list of Detection, optional
+        Default :func:`tracking.face.detect.detect`.
+    """
+
+    def __init__(self, cameras: Sequence[Camera], face: ShapedFace, settings: TrackerSettings = TrackerSettings(),
+                 detector: Callable | None = None):
+        if not cameras:
+            raise InputError("FaceTracker: no cameras")
+        self.cameras = {c.name: c for c in cameras}
+        self.arrays = {c.name: camera_arrays(c) for c in cameras}
+        self.face = face
+        self.settings = settings
+        self.detector = detector or (lambda img, min_size: detect(img, min_size=min_size))
+        self.appearance: Appearance | None = None
+        self.memory = TextureMemory(len(face.levels))
+        self.history = ResidualHistory()
+        self.state: FaceState | None = None
+        self.prev: FaceState | None = None
+        self.frames_seen = 0
+        self.frames_since_search = 0
+        self._sh = tuple(sh_basis(g.normals) for g in face.geometry)
+
+    # ------------------------------------------------------------------ helpers
+    def _roi(self, cam, state: FaceState, margin: float = 0.3):
+        px = project_samples(cam, state.pose, self.face.scale, self.face.vertices(state.coef), jacobian=False).px
+        if not np.all(np.isfinite(px)):
+            return None
+        lo, hi = px.min(axis=0), px.max(axis=0)
+        pad = margin * (hi - lo).max() + 8
+        return (lo[0] - pad, lo[1] - pad, hi[0] + pad, hi[1] + pad)
+
+    def _masks(self, cam, state: FaceState) -> tuple:
+        V = self.face.vertices(state.coef)
+        pv = project_samples(cam, state.pose, self.face.scale, V, jacobian=False)
+        out = []
+        for g in self.face.geometry:
+            ps = project_samples(cam, state.pose, self.face.scale, g.points(state.coef), jacobian=False)
+            out.append(~occluded(pv.px, pv.X_cam[:, 2], self.face.model.faces, ps.px, ps.X_cam[:, 2]))
+        return tuple(out)
+
+    def _views(self, images: Mapping[str, np.ndarray], state: FaceState, bases) -> list[ViewInput]:
+        views = []
+        for name, img in images.items():
+            if name not in self.arrays:
+                continue
+            cam = self.arrays[name]
+            roi = self._roi(cam, state)
+            if roi is None:
+                continue
+            w, h = cam.size
+            if roi[2] < 0 or roi[3] < 0 or roi[0] > w or roi[1] > h:
+                continue
+            frame = prepare_frame(img, self.settings.pyramid_levels, roi=roi)
+            views.append(ViewInput(cam, frame, bases, self._masks(cam, state)))
+        return views
+
+    def _spacing_px(self, cam, pose: HeadPose, spacing: float) -> float:
+        z = float((cam.R @ pose.t + cam.t)[2])
+        return spacing * self.face.scale * 0.5 * (cam.fx + cam.fy) / z if z > 0 else 1.0
+
+    def _textures(self, view: ViewInput, state: FaceState, fit_basis: bool):
+        """Warped textures of one view per level, with weights for the appearance memory."""
+        tx, ws = [], []
+        cam = view.cam
+        for li, g in enumerate(self.face.geometry):
+            il = image_level_for(self._spacing_px(cam, state.pose, g.spacing), len(view.frame.levels))
+            if fit_basis:
+                warped, pred, ok = view_residuals(view, g, li, state, self.face.scale, il)
+                r = warped - pred
+                sg = max(1.4826 * float(np.median(np.abs(r[ok]))) if ok.any() else 1.0, 1e-3)
+                inl = np.abs(r) < 2.5 * sg
+            else:
+                dummy = ViewInput(cam, view.frame, tuple(np.ones((gg.n, 1)) for gg in self.face.geometry), view.masks)
+                warped, _, ok = view_residuals(dummy, g, li, FaceState(state.pose, state.coef, {cam.name: np.zeros(1)}),
+                                               self.face.scale, il)
+                inl = np.ones_like(ok)
+            P = g.points(state.coef)
+            X = project_samples(cam, state.pose, self.face.scale, P, jacobian=False).X_cam
+            cosv = facing(cam, state.pose, g.normals, X)
+            w = np.clip((cosv - 0.2) / 0.5, 0.0, 1.0) * ok * inl
+            tx.append(np.where(ok, warped, np.nan))
+            ws.append(w)
+        return tx, ws
+
+    def _new_appearance(self, views: list[ViewInput], state: FaceState) -> Appearance:
+        """The first appearance: the cameras' textures of this frame, averaged (weighted)."""
+        albedo = []
+        per_view = [self._textures(v, state, fit_basis=False) for v in views]
+        for li in range(len(self.face.geometry)):
+            num = np.zeros(self.face.geometry[li].n)
+            den = np.zeros_like(num)
+            ref = None
+            for tx, ws in per_view:
+                t, w = np.nan_to_num(tx[li]), ws[li]
+                if ref is not None:  # bring each camera to the first one's gain
+                    m = (w > 0) & (ref[1] > 0)
+                    if m.sum() > 10:
+                        t = t * float(np.sum(ref[0][m] * t[m]) / max(np.sum(t[m] ** 2), 1e-12))
+                else:
+                    ref = (t, w)
+                num += w * t
+                den += w
+            albedo.append(np.where(den > 0.05, num / np.maximum(den, 1e-12), np.nan))
+        for v, (tx, ws) in zip(views, per_view):
+            self.memory.add(tx, ws, initial_light()[:9])
+        return Appearance(tuple(albedo), self._sh)
+
+    def _prediction(self) -> FaceState:
+        s, p = self.state, self.prev
+        if p is None:
+            return s
+        dR = s.pose.R @ p.pose.R.T
+        w = _rotvec(dR)
+        ang = float(np.linalg.norm(w))
+        if ang > math.radians(20):  # a jump, not a motion: do not extrapolate it
+            return s
+        pose = s.pose.updated(w, s.pose.t - p.pose.t)
+        return FaceState(pose, s.coef, s.light)
+
+    # ------------------------------------------------------------------ the step
+    def step(self, images: Mapping[str, np.ndarray]) -> FrameResult:
+        """Process one frame of every camera.
+
+        Parameters
+        ----------
+        images : {camera name: (H, W, 3) BGR or (H, W) grey uint8 frame}
+            The frame of each camera (cameras may be missing from a frame).
+
+        Returns
+        -------
+        FrameResult
+        """
+        self.frames_seen += 1
+        if self.state is None:
+            return self._search(images)
+        pred = self._prediction()
+        views = self._views(images, pred, self.appearance.bases())
+        if not views:
+            return self._lose("the face left every camera's view")
+        res = fit_frame(views, self.face.geometry, self.face.scale, pred, prediction=pred, priors=self.settings.priors)
+        verdict = assess(res.stats, self.history)
+        if verdict.lost:
+            return self._lose(verdict.reason)
+        self._accept(res, verdict, views)
+        return FrameResult(True, res.state.pose, res.state.coef.copy(), verdict.confidence)
+
+    def _lose(self, reason: str) -> FrameResult:
+        self.state = None
+        self.prev = None
+        self.frames_since_search = 0
+        return FrameResult(False, None, None, 0.0, reason)
+
+    def _accept(self, res: FitResult, verdict: Assessment, views: list[ViewInput]) -> None:
+        self.prev, self.state = self.state, res.state
+        for k, st in res.stats.items():
+            if verdict.per_view.get(k, 0.0) >= self.settings.memory_confidence:
+                self.history.add(k, st.sigma)
+        if (self.frames_seen % self.settings.memory_every == 0 and verdict.confidence >= self.settings.memory_confidence):
+            bases = self.appearance.bases()
+            for v in views:
+                if verdict.per_view.get(v.cam.name, 0.0) < self.settings.memory_confidence:
+                    continue
+                vv = ViewInput(v.cam, v.frame, bases, self._masks(v.cam, res.state))
+                tx, ws = self._textures(vv, res.state, fit_basis=True)
+                key = res.state.light[v.cam.name][:9] / max(abs(res.state.light[v.cam.name][0]), 1e-9)
+                self.memory.add(tx, ws, key)
+            self.appearance = self.memory.refit(self.appearance)
+
+    def _search(self, images: Mapping[str, np.ndarray]) -> FrameResult:
+        self.frames_since_search += 1
+        if (self.frames_since_search - 1) % max(1, self.settings.detect_every):
+            return FrameResult(False, None, None, 0.0, "looking for the face (detector skipped this frame)")
+        landmarks = {}
+        for name, img in images.items():
+            if name not in self.cameras:
+                continue
+            dets = self.detector(img, self.settings.min_face_px)
+            if not dets:
+                continue
+            d = dets[0]
+            lm = box_landmarks(d.box)
+            landmarks[name] = refine_eyes(as_grey01(img), lm, d.box[2])
+        if not landmarks:
+            return FrameResult(False, None, None, 0.0, "no face found")
+        pose, scale = pose_from_views(landmarks, self.cameras, self.face)
+        if self.appearance is None and scale is not None and self.settings.measure_scale:
+            # several cameras see the face: its size is measured, not assumed
+            ecd = scale * self.face.eye_corner_distance_m / self.face.scale
+            if 0.05 < ecd < 0.14:
+                self.face = shaped_face(self.face.model, self.face.sigma, ecd, au_keys=self.face.au_keys,
+                                        spacings=tuple(lv.spacing for lv in self.face.levels))
+        light = {n: initial_light() for n in self.cameras}
+        start = FaceState(pose, np.zeros(len(self.face.au_keys)), light)
+        if self.appearance is None:
+            views = self._views(images, start, tuple(np.ones((g.n, 1)) for g in self.face.geometry))
+            if not views:
+                return FrameResult(False, None, None, 0.0, "the face found is outside the cameras' views")
+            self.appearance = self._new_appearance(views, start)
+            self.state, self.prev = start, None
+            return FrameResult(True, start.pose, start.coef.copy(), 1.0)
+        wide = Priors(coef_sd=self.settings.priors.coef_sd, motion_rot_sd=math.radians(20), motion_t_sd=0.05,
+                      motion_coef_sd=np.inf, lower=self.settings.priors.lower, upper=self.settings.priors.upper)
+        views = self._views(images, start, self.appearance.bases())
+        if not views:
+            return FrameResult(False, None, None, 0.0, "the face found is outside the cameras' views")
+        res = fit_frame(views, self.face.geometry, self.face.scale, start, prediction=start, priors=wide,
+                        schedule=((2, 8, "huber"), (1, 4, "tukey"), (0, 3, "tukey")))
+        verdict = assess(res.stats, self.history)
+        if verdict.lost or verdict.confidence < self.settings.restart_confidence:
+            return FrameResult(False, None, None, 0.0, f"a face was found but does not fit the tracked one ({verdict.reason or 'low confidence'})")
+        self.state, self.prev = res.state, None
+        return FrameResult(True, res.state.pose, res.state.coef.copy(), verdict.confidence)
