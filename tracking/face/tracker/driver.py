@@ -16,6 +16,7 @@ import math
 from collections.abc import Callable, Iterable, Sequence
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from calibration.rig import Rig
 from capture.errors import InputError
@@ -49,7 +50,9 @@ def _frames(source, rig: Rig, cameras: Sequence[str], start: int, end: int | Non
     if isinstance(source, Take):
         from capture.frames import iter_frames
 
-        yield from iter_frames(source, cameras=cameras, start=start, stop=end)
+        # decoded in this thread: decoder threads would contend for the interpreter lock with the fit's many
+        # short OpenCV calls (measured: a fifth of the speed)
+        yield from iter_frames(source, cameras=cameras, start=start, stop=end, threads=False)
         return
     for t, images in source:
         t = int(t)
@@ -113,11 +116,13 @@ def track_face(source: Take | Iterable, rig: Rig, *, cameras: Sequence[str] | No
     results: dict[int, FrameResult] = {}
     last = start - 1
     total = None if end is None else end - start
-    for t, images in _frames(source, rig, names, start, end):
-        results[t] = tracker.step(images)
-        last = max(last, t)
-        if progress is not None:
-            progress(len(results), total)
+    # the per-frame algebra is many small matrix products: BLAS threads only fight over the cores
+    with threadpool_limits(1, user_api="blas"):
+        for t, images in _frames(source, rig, names, start, end):
+            results[t] = tracker.step(images)
+            last = max(last, t)
+            if progress is not None:
+                progress(len(results), total)
     stop = end if end is not None else last + 1
     F = max(stop, n_frames or 0, last + 1, 1)
     A = len(face.au_keys)

@@ -27,7 +27,7 @@ from capture.errors import ShapeError
 from tracking.face.candide import OUTER_EYE_CORNERS, TRACKED_AUS, CandideModel
 from tracking.face.tracker.texture import TextureLevel
 
-__all__ = ["SampleBases", "sample_bases", "HeadPose", "LevelGeometry", "level_geometry", "vertex_normals", "eye_corner_gradient", "EYEBALL_TRUST"]
+__all__ = ["SampleBases", "sample_bases", "HeadPose", "LevelGeometry", "level_geometry", "vertex_normals", "eye_corner_gradient", "EYEBALL_TRUST", "BORDER_RAMP", "sample_trust"]
 
 
 @dataclass(frozen=True)
@@ -160,6 +160,11 @@ class LevelGeometry:
     normals: np.ndarray
     prior: np.ndarray
 
+    def __post_init__(self):
+        for name in ("points0", "deform", "normals", "prior"):
+            object.__setattr__(self, name, readonly(getattr(self, name)))
+        object.__setattr__(self, "_deform_flat", self.deform.reshape(self.deform.shape[0], -1))
+
     @property
     def n(self) -> int:
         return int(self.points0.shape[0])
@@ -168,7 +173,7 @@ class LevelGeometry:
         """(N, 3) model units with deformation coefficients ``coef``."""
         if self.deform.shape[0] == 0:
             return self.points0
-        return self.points0 + np.tensordot(coef, self.deform, axes=(0, 0))
+        return self.points0 + (np.asarray(coef, dtype=np.float64) @ self._deform_flat).reshape(-1, 3)
 
 
 #: Per-sample trust of the eyeball samples (iris and sclera): they move with the gaze, which the
@@ -223,8 +228,28 @@ def level_geometry(bases: SampleBases, sigma=None, *, deform: str | Sequence[str
         vn = np.asarray(normals_from, dtype=np.float64)
     n = lv.interpolate(vn)
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    prior = np.where(lv.region == 1, EYEBALL_TRUST, 1.0)
-    return LevelGeometry(lv.spacing, p0, D, n, prior)
+    return LevelGeometry(lv.spacing, p0, D, n, sample_trust(lv))
+
+
+def sample_trust(level: TextureLevel) -> np.ndarray:
+    """Per-sample trust in [0, 1]: the eyeballs none (:data:`EYEBALL_TRUST`), and a ramp from 0 at
+    the face's outline to 1 at :data:`BORDER_RAMP` model units inside it (the outline's pixels mix the
+    face with hair, ears or the background behind, differently from every viewpoint).
+
+    Parameters
+    ----------
+    level : TextureLevel
+
+    Returns
+    -------
+    (N,) float64
+    """
+    ramp = np.clip((level.border_distance - 0.5 * level.spacing) / BORDER_RAMP, 0.0, 1.0)
+    return np.where(level.region == 1, EYEBALL_TRUST, ramp)
+
+
+#: Width of the trust ramp at the face's outline, model units (about 8 mm on an adult face).
+BORDER_RAMP = 0.08
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:

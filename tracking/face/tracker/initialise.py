@@ -85,14 +85,26 @@ def model_landmarks(face: ShapedFace, au=None) -> np.ndarray:
     return np.stack([v[list(PUPIL_LEFT)].mean(0), v[list(PUPIL_RIGHT)].mean(0), v[list(MOUTH_CENTRE)].mean(0)])
 
 
-def pose_from_landmarks(landmarks: np.ndarray, camera: Camera, face: ShapedFace) -> HeadPose:
-    """A frontal head pose (world frame) that puts the model's pupils and mouth on three landmarks.
+def pose_from_landmarks(landmarks: np.ndarray, camera: Camera, face: ShapedFace, up_world=None,
+                        facing_world=None) -> HeadPose:
+    """A head pose (world frame) that puts the model's pupils and mouth on three landmarks.
+
+    Three landmarks cannot tell how the face is turned; it is taken to look at the camera, or,
+    with ``up_world``, to be upright and to look level (its forward axis perpendicular to up)
+    towards the camera, which is how a person standing or sitting in front of a camera usually
+    holds the head. Either way it is rolled as its eye line, at the depth where the model's pupils
+    are as far apart as the image's.
 
     Parameters
     ----------
     landmarks : (3, 2) float64, pixels: image-left eye, image-right eye, mouth centre
     camera : Camera
     face : ShapedFace (its scale sets the depth)
+    up_world : (3,) float64, optional
+        The world's up direction.
+    facing_world : (3,) float64, metres, optional
+        With ``up_world``: the point the face looks towards (default the camera's centre; several
+        cameras in front of a person: the middle of them).
 
     Returns
     -------
@@ -114,8 +126,27 @@ def pose_from_landmarks(landmarks: np.ndarray, camera: Camera, face: ShapedFace)
     if not d_n > 0:
         raise InputError("pose_from_landmarks: the two eye landmarks coincide")
     Z = d_m / d_n
-    t_cam = Z * rays.mean(axis=0) - R_cam_model @ pts.mean(axis=0)
     Rcw = camera.R_cam_world
+    if up_world is not None:
+        up_c = Rcw @ np.asarray(up_world, dtype=np.float64)
+        up_c = up_c / np.linalg.norm(up_c)
+        ray = rays.mean(axis=0)
+        to = -ray
+        if facing_world is not None:  # from the face (at depth Z along the ray) to the point
+            to = camera.to_camera(np.asarray(facing_world, dtype=np.float64)[None])[0] - Z * ray / np.linalg.norm(ray) * np.linalg.norm(ray)
+        fwd = to - (to @ up_c) * up_c  # level, towards the camera (or the point)
+        if np.linalg.norm(fwd) > 1e-6:
+            fwd /= np.linalg.norm(fwd)
+            x = np.cross(up_c, fwd)
+            level = np.stack([x, up_c, fwd], axis=1)  # columns: model x, y, z in the camera frame
+            # roll about the forward axis until the model's x axis runs along the eye line in the image
+            phis = np.radians(np.linspace(-60.0, 60.0, 241))
+            ax = np.cos(phis)[:, None] * x[None] + np.sin(phis)[:, None] * up_c[None]
+            err = np.angle(np.exp(1j * (np.arctan2(ax[:, 1], ax[:, 0]) - th)))
+            phi = phis[int(np.argmin(np.abs(err)))]
+            c, s_ = np.cos(phi), np.sin(phi)
+            R_cam_model = level @ np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+    t_cam = Z * rays.mean(axis=0) - R_cam_model @ pts.mean(axis=0)
     return HeadPose(Rcw.T @ R_cam_model, Rcw.T @ (t_cam - camera.rt_cam_world[3:]))
 
 
@@ -131,8 +162,15 @@ def _triangulate(rays_world: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
 
 
 def pose_from_views(landmarks: Mapping[str, np.ndarray], cameras: Mapping[str, Camera],
-                    face: ShapedFace) -> tuple[HeadPose, float | None]:
+                    face: ShapedFace, up_world=None) -> tuple[HeadPose, float | None]:
     """Head pose from the landmarks of several calibrated cameras.
+
+    The rotation is the one :func:`pose_from_landmarks` gives in the camera that sees the eyes
+    furthest apart (the one the face is turned to most), looking towards the middle of the cameras
+    that see the face when ``up_world`` is given; with two or more cameras the two eye
+    centres are triangulated, which places the face in depth and measures its size, and the
+    pose is moved so that the model's pupils' midpoint lands on theirs. (The three landmarks are too
+    few and too noisy to triangulate a rotation from.)
 
     Parameters
     ----------
@@ -140,32 +178,33 @@ def pose_from_views(landmarks: Mapping[str, np.ndarray], cameras: Mapping[str, C
         Per camera, image-left eye, image-right eye, mouth centre.
     cameras : {camera name: Camera}
     face : ShapedFace
+    up_world : (3,) float64, optional
+        As :func:`pose_from_landmarks`.
 
     Returns
     -------
     pose : HeadPose, world frame
     scale : float or None
-        Metres per model unit measured from the triangulated landmarks (None with one camera).
+        Metres per model unit measured from the triangulated eyes (None with one camera).
     """
     names = [n for n in landmarks if n in cameras]
     if not names:
         raise InputError("pose_from_views: no landmarks in a known camera")
+    spread = {n: float(np.linalg.norm(np.subtract(landmarks[n][1], landmarks[n][0]))) for n in names}
+    best = max(names, key=lambda n: spread[n])
+    middle = np.mean([cameras[n].center_world for n in names], axis=0)
+    pose = pose_from_landmarks(landmarks[best], cameras[best], face, up_world, middle if len(names) > 1 else None)
     if len(names) == 1:
-        return pose_from_landmarks(landmarks[names[0]], cameras[names[0]], face), None
-    # subject's left eye is the image-right one in every camera facing the face
-    order = (1, 0, 2)
-    X = np.zeros((3, 3))
-    for k in range(3):
+        return pose, None
+    eyes = np.zeros((2, 3))
+    for k in range(2):  # image-left eye and image-right eye: the same eye in every camera facing the face
         rays = []
         for n in names:
-            o, d = cameras[n].rays_world(np.asarray(landmarks[n], dtype=np.float64)[order[k]][None])
+            o, d = cameras[n].rays_world(np.asarray(landmarks[n], dtype=np.float64)[k][None])
             rays.append((o, d[0]))
-        X[k] = _triangulate(rays)
+        eyes[k] = _triangulate(rays)
     P = model_landmarks(face)
-    s = float(np.linalg.norm(X[0] - X[1]) / np.linalg.norm(P[0] - P[1]))
-    Xc, Pc = X - X.mean(0), s * (P - P.mean(0))
-    U, _, Vt = np.linalg.svd(Pc.T @ Xc)
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    R = (U @ D @ Vt).T
-    t = X.mean(0) - R @ (s * P.mean(0))
-    return HeadPose(R, t), s
+    s = float(np.linalg.norm(eyes[0] - eyes[1]) / np.linalg.norm(P[0] - P[1]))
+    mid_model = 0.5 * (P[0] + P[1])
+    t = eyes.mean(axis=0) - pose.R @ (s * mid_model)
+    return HeadPose(pose.R, t), s

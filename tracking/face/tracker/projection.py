@@ -24,11 +24,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from calibration.camera import Camera, distort_normalized_jacobian
+from calibration.camera import Camera, distort_normalized, distort_normalized_jacobian
 from capture.errors import ShapeError
 from tracking.face.tracker.geometry import HeadPose
 
-__all__ = ["CameraArrays", "camera_arrays", "project_samples", "Projection", "facing"]
+__all__ = ["CameraArrays", "camera_arrays", "project_samples", "project_points", "Projection", "facing", "intensity_jacobian"]
 
 
 @dataclass(frozen=True)
@@ -142,6 +142,82 @@ def project_samples(cam: CameraArrays, pose: HeadPose, scale: float, points: np.
     return Projection(px, J, X)
 
 
+def project_points(cam: CameraArrays, pose: HeadPose, scale: float, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels and camera-frame positions of model-frame points (the fit's hot path, no checks).
+
+    Parameters
+    ----------
+    cam, pose, scale, points
+        As :func:`project_samples`.
+
+    Returns
+    -------
+    px : (N, 2) float64, pixels (meaningless where ``X_cam[:, 2] <= 0``: test that)
+    X_cam : (N, 3) float64, metres
+    """
+    M = (cam.R @ pose.R) * float(scale)
+    X = points @ M.T
+    X += cam.R @ pose.t + cam.t
+    iz = 1.0 / np.maximum(X[:, 2], 1e-9)
+    x = X[:, 0] * iz
+    y = X[:, 1] * iz
+    if cam.has_distortion:
+        x, y = distort_normalized(x, y, cam.dist)
+    px = np.empty((X.shape[0], 2))
+    px[:, 0] = cam.fx * x + cam.cx
+    px[:, 1] = cam.fy * y + cam.cy
+    return px, X
+
+
+def intensity_jacobian(cam: CameraArrays, pose: HeadPose, scale: float, points: np.ndarray, directions: np.ndarray,
+                       X_cam: np.ndarray, grad: np.ndarray) -> np.ndarray:
+    """The Jacobian of image intensities at the projected samples, ``grad . d px / d params``.
+
+    The same parameters as :func:`project_samples` (6 pose columns, then one per direction), but
+    contracted with the image gradient before the chain is expanded, which is what the fit needs
+    and several times cheaper than forming ``d px / d params``: with ``u = dI / dX_cam``, rotation
+    about world axis k gives ``(Q x u) . R_c e_k`` (``Q = X_cam - R_c t - t_c``), translation
+    ``u . R_c e_k`` and a direction ``(u M) . D_k`` (``M = R_c R scale``).
+
+    Parameters
+    ----------
+    cam, pose, scale, points, directions
+        As :func:`project_samples` (``directions`` (K, N, 3) may have K = 0).
+    X_cam : (N, 3) float64, metres: :attr:`Projection.X_cam` of the same call
+    grad : (N, 2) float64: the image gradient d I / d (u, v) at the projections
+
+    Returns
+    -------
+    (N, 6 + K) float64
+    """
+    M = (cam.R @ pose.R) * float(scale)
+    c0 = cam.R @ pose.t + cam.t
+    Q = X_cam - c0
+    Z = X_cam[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        iz = np.where(Z > 0, 1.0 / Z, np.nan)
+    x = X_cam[:, 0] * iz
+    y = X_cam[:, 1] * iz
+    if cam.has_distortion:
+        _, _, j00, j01, j10, j11 = distort_normalized_jacobian(x, y, cam.dist)
+    else:
+        j00, j01, j10, j11 = 1.0, 0.0, 0.0, 1.0
+    gu = grad[:, 0] * cam.fx * iz
+    gv = grad[:, 1] * cam.fy * iz
+    u = np.empty_like(X_cam)
+    u[:, 0] = gu * j00 + gv * j10
+    u[:, 1] = gu * j01 + gv * j11
+    u[:, 2] = -(u[:, 0] * x + u[:, 1] * y)
+    D = np.asarray(directions, dtype=np.float64)
+    out = np.empty((X_cam.shape[0], 6 + D.shape[0]))
+    out[:, 0:3] = np.cross(Q, u) @ cam.R
+    out[:, 3:6] = u @ cam.R
+    if D.shape[0]:
+        um = u @ M
+        out[:, 6:] = np.einsum("knj,nj->nk", D, um)
+    return out
+
+
 def facing(cam: CameraArrays, pose: HeadPose, normals: np.ndarray, X_cam: np.ndarray) -> np.ndarray:
     """Cosine between each sample's outward normal and the direction to the camera.
 
@@ -157,5 +233,4 @@ def facing(cam: CameraArrays, pose: HeadPose, normals: np.ndarray, X_cam: np.nda
     (N,) float64 in [-1, 1]: positive where the surface faces the camera
     """
     n_c = np.asarray(normals, dtype=np.float64) @ (cam.R @ pose.R).T
-    d = -X_cam / np.linalg.norm(X_cam, axis=1, keepdims=True)
-    return np.einsum("ij,ij->i", n_c, d)
+    return -np.einsum("ij,ij->i", n_c, X_cam) / np.sqrt(np.einsum("ij,ij->i", X_cam, X_cam))

@@ -20,10 +20,17 @@ from tracking.face.candide import DEFAULT_EYE_CORNER_DISTANCE_M, TRACKED_AUS, Ca
 from tracking.face.tracker.geometry import LevelGeometry, SampleBases, level_geometry, sample_bases
 from tracking.face.tracker.texture import TextureLevel, texture_levels
 
-__all__ = ["ShapedFace", "shaped_face", "DEFAULT_SPACINGS"]
+__all__ = ["ShapedFace", "shaped_face", "DEFAULT_SPACINGS", "DEFAULT_THINNING"]
 
-#: Texture grid steps of the tracker's levels, model units (finest first).
-DEFAULT_SPACINGS: tuple[float, ...] = (0.02, 0.04, 0.08)
+#: Texture grid steps of the tracker's levels, model units (finest first): at 640 x 480 with the
+#: face 120-150 px wide, about 3, 6 and 12 pixels.
+DEFAULT_SPACINGS: tuple[float, ...] = (0.025, 0.05, 0.1)
+#: Per level, keep the grid samples whose row + column is a multiple of this (2: a checkerboard,
+#: half the samples; the finest level has plenty and neighbours there are strongly correlated).
+DEFAULT_THINNING: tuple[int, ...] = (2, 1, 1)
+#: Per level, the samples each thin triangle (lids, lips) gets at least (see
+#: :func:`~tracking.face.tracker.texture.texture_levels`).
+DEFAULT_MIN_PER_TRIANGLE: tuple[int, ...] = (3, 2, 1)
 
 
 @dataclass(frozen=True)
@@ -75,7 +82,8 @@ class ShapedFace:
 
 
 def shaped_face(model: CandideModel, sigma=None, eye_corner_distance_m: float = DEFAULT_EYE_CORNER_DISTANCE_M, *,
-                au_keys: Sequence[str] = TRACKED_AUS, spacings: Sequence[float] = DEFAULT_SPACINGS) -> ShapedFace:
+                au_keys: Sequence[str] = TRACKED_AUS, spacings: Sequence[float] = DEFAULT_SPACINGS,
+                thinning: Sequence[int] = DEFAULT_THINNING) -> ShapedFace:
     """Build a :class:`ShapedFace`.
 
     Parameters
@@ -86,11 +94,15 @@ def shaped_face(model: CandideModel, sigma=None, eye_corner_distance_m: float = 
     eye_corner_distance_m : float, metres
     au_keys : sequence of str
     spacings : sequence of float, model units (finest first)
+    thinning : sequence of int, one per level (see :data:`DEFAULT_THINNING`; 1 keeps every sample)
     """
     sig = model.su_vector(sigma)
     if not (eye_corner_distance_m > 0 and np.isfinite(eye_corner_distance_m)):
         raise InputError(f"shaped_face: eye_corner_distance_m must be positive, got {eye_corner_distance_m}")
-    levels = texture_levels(model, spacings)
+    levels = tuple(lv if t <= 1 else lv.subset(((lv.rows + lv.cols) % int(t) == 0) | ~lv.on_grid)
+                   for lv, t in zip(texture_levels(model, spacings, min_per_triangle=DEFAULT_MIN_PER_TRIANGLE[:len(spacings)]
+                                                   + (1,) * max(0, len(spacings) - len(DEFAULT_MIN_PER_TRIANGLE))),
+                                    tuple(thinning) + (1,) * len(spacings)))
     bases = tuple(sample_bases(model, lv, au_keys) for lv in levels)
     geometry = tuple(level_geometry(b, sig, model=model) for b in bases)
     scale = metric_scale(model, float(eye_corner_distance_m), sig)

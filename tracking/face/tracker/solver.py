@@ -29,7 +29,7 @@ from capture.errors import ShapeError
 from tracking.face.tracker.geometry import HeadPose, LevelGeometry
 from tracking.face.tracker.image import PreparedFrame
 from tracking.face.tracker.photometric import robust_cost, robust_scale, robust_weights
-from tracking.face.tracker.projection import CameraArrays, facing, project_samples
+from tracking.face.tracker.projection import CameraArrays, facing, intensity_jacobian, project_points
 
 __all__ = [
     "FaceState",
@@ -76,16 +76,19 @@ class ViewInput:
     ----------
     cam : CameraArrays
     frame : PreparedFrame
-    basis : tuple of (N_l, K) float64, one per texture level
-        Appearance basis (:func:`~tracking.face.tracker.photometric.appearance_basis`); rows of
-        samples without a reference are NaN.
+    appearance : Appearance or FixedBasis
+        What the face looks like: ``appearance.basis(level, light)`` gives the (N_l, K) columns of
+        the predicted texture at the view's current lighting coefficients (rows of samples never
+        seen are NaN) and ``appearance.n_light`` is K
+        (:class:`~tracking.face.tracker.appearance.Appearance`,
+        :class:`~tracking.face.tracker.photometric.FixedBasis`).
     masks : tuple of (N_l,) bool, optional
         Samples this view may use, per level (False: hidden behind another part of the face).
     """
 
     cam: CameraArrays
     frame: PreparedFrame
-    basis: tuple
+    appearance: object
     masks: tuple | None = None
 
 
@@ -169,23 +172,23 @@ class _ViewEval:
 def _eval_view(view: ViewInput, geo: LevelGeometry, level: int, state: FaceState, scale: float, img_level: int,
                *, jacobian: bool) -> _ViewEval:
     P = geo.points(state.coef)
-    proj = project_samples(view.cam, state.pose, scale, P, geo.deform if jacobian else None, jacobian=jacobian)
-    vals, inside = view.frame.sample(img_level, proj.px)
-    cosv = facing(view.cam, state.pose, geo.normals, proj.X_cam)
-    B = view.basis[level]
-    valid = inside & (cosv > MIN_FACING) & np.isfinite(B[:, 0]) & np.isfinite(proj.px[:, 0])
+    px, X = project_points(view.cam, state.pose, scale, P)
+    vals, inside = view.frame.sample(img_level, px)
+    cosv = facing(view.cam, state.pose, geo.normals, X)
+    light = state.light[view.cam.name]
+    B = view.appearance.basis(level, light)
+    pred = B @ light
+    valid = inside & (cosv > MIN_FACING) & np.isfinite(pred) & (X[:, 2] > 0)
     if view.masks is not None:
         valid &= view.masks[level]
-    c = state.light[view.cam.name]
-    Bv = np.where(valid[:, None], B, 0.0)
-    pred = Bv @ c
     r = np.where(valid, vals[:, 0] - pred, 0.0)
-    wfix = geo.prior * np.clip((cosv - MIN_FACING) / 0.3, 0.0, 1.0) * valid
+    wfix = geo.prior * _facing_weight(cosv) * valid
     Jg = None
     if jacobian:
-        Jg = vals[:, 1:2] * proj.J[:, 0, :] + vals[:, 2:3] * proj.J[:, 1, :]
-        Jg = np.where(valid[:, None], Jg, 0.0)
-    return _ViewEval(r, Jg, Bv, valid, wfix, geo.n)
+        Jg = intensity_jacobian(view.cam, state.pose, scale, P, geo.deform, X, vals[:, 1:3].astype(np.float64))
+        Jg[~valid] = 0.0
+        B = np.where(valid[:, None], B, 0.0)
+    return _ViewEval(r, Jg, B, valid, wfix, geo.n)
 
 
 def view_residuals(view: ViewInput, geo: LevelGeometry, level: int, state: FaceState, scale: float,
@@ -255,81 +258,79 @@ def fit_frame(views: Sequence[ViewInput], geometry: Sequence[LevelGeometry], sca
     pred = init if prediction is None else prediction
     names = [v.cam.name for v in views]
     A = int(init.coef.shape[0])
-    K = {v.cam.name: v.basis[0].shape[1] for v in views}
+    K = {v.cam.name: int(v.appearance.n_light) for v in views}
     n_par = 6 + A + sum(K.values())
+    lo = np.broadcast_to(np.asarray(priors.lower, dtype=np.float64), (A,))
+    hi = np.broadcast_to(np.asarray(priors.upper, dtype=np.float64), (A,))
     state = init
     lam = 1e-3
-    cost = float("inf")
     it_total = 0
-    stats: dict = {}
+    best = None
     for level, iters, kind in schedule:
         geo = geometry[level]
         img_levels = [image_level_for(_spacing_px(v.cam, state.pose, scale, geo.spacing), len(v.frame.levels))
                       for v in views]
         sigmas = None
-        for _ in range(iters):
+        best = None  # (state, evaluations, cost) of the best point of this level
+        for it in range(iters + 1):
+            evs = [_eval_view(v, geo, level, state, scale, il, jacobian=it < iters) for v, il in zip(views, img_levels)]
+            if sigmas is None:  # fixed within a level, so that its costs compare
+                sigmas = [robust_scale(ev.r[ev.valid]) if ev.valid.any() else 1.0 for ev in evs]
+            cost = sum(float(np.sum(ev.wfix * robust_cost(ev.r / sg, kind))) for ev, sg in zip(evs, sigmas))
+            cost += _prior_cost(state, pred, priors)
+            if best is not None and not cost <= best[2]:
+                state, evs, cost = best  # the step raised the cost: back, with more damping
+                lam *= 8
+                if it == iters or lam > 1e4:
+                    break
+            else:
+                lam = max(lam / 3, 1e-6)
+                best = (state, evs, cost)
+                if it == iters:
+                    break
+            if evs[0].Jg is None:  # the evaluation at the last accepted point had no Jacobian
+                break
             it_total += 1
-            evs = [_eval_view(v, geo, level, state, scale, il, jacobian=True) for v, il in zip(views, img_levels)]
-            sigmas = [robust_scale(ev.r[ev.valid]) if ev.valid.any() else 1.0 for ev in evs]
             H = np.zeros((n_par, n_par))
             g = np.zeros(n_par)
-            cost0 = 0.0
             o = 6 + A
             for ev, sg, nm in zip(evs, sigmas, names):
                 z = ev.r / sg
                 w = ev.wfix * robust_weights(z, kind)
                 k = K[nm]
-                J = np.concatenate([ev.Jg, -ev.B], axis=1) / sg  # (N, 6 + A + k)
+                J = np.concatenate([ev.Jg, -ev.B], axis=1) / sg  # (N, 6 + A + k), residuals in noise units
                 idx = np.r_[0:6 + A, o:o + k]
                 Jw = J * w[:, None]
                 H[np.ix_(idx, idx)] += Jw.T @ J
                 g[idx] += Jw.T @ z
-                cost0 += float(np.sum(ev.wfix * robust_cost(z, kind)))
                 o += k
-            # priors (in the same units: the data term is in noise units)
             Pd = np.zeros(n_par)
             pg = np.zeros(n_par)
-            dr = _rotvec(state.pose.R @ pred.pose.R.T)
             Pd[0:3] = 1.0 / priors.motion_rot_sd**2
-            pg[0:3] = dr * Pd[0:3]
+            pg[0:3] = _rotvec(state.pose.R @ pred.pose.R.T) * Pd[0:3]
             Pd[3:6] = 1.0 / priors.motion_t_sd**2
             pg[3:6] = (state.pose.t - pred.pose.t) * Pd[3:6]
             pa = 1.0 / np.square(priors.coef_sd)
             pm = 1.0 / np.square(priors.motion_coef_sd)
             Pd[6:6 + A] = pa + pm
             pg[6:6 + A] = pa * state.coef + pm * (state.coef - pred.coef)
-            cost0 += _prior_cost(state, pred, priors)
             Hs = H + np.diag(Pd)
             gs = g + pg
-            cost = cost0
-            accepted = False
-            for _try in range(3):
-                D = np.diag(np.maximum(np.diag(Hs), 1e-9))
-                try:
-                    delta = -np.linalg.solve(Hs + lam * D, gs)
-                except np.linalg.LinAlgError:
-                    lam *= 10
-                    continue
-                cand = _apply(state, delta, names, A, K, priors)
-                c_new = _cost(views, geo, level, cand, scale, img_levels, sigmas, kind, pred, priors)
-                if c_new <= cost0 or not math.isfinite(cost0):
-                    state, cost = cand, c_new
-                    lam = max(lam / 3, 1e-6)
-                    accepted = True
-                    break
-                lam *= 8
-            if not accepted:
-                break
-        stats = _stats(views, geo, level, state, scale, img_levels, kind)
-    return FitResult(state, stats, cost, it_total)
-
-
-def _cost(views, geo, level, state, scale, img_levels, sigmas, kind, pred, priors) -> float:
-    total = 0.0
-    for v, il, sg in zip(views, img_levels, sigmas):
-        ev = _eval_view(v, geo, level, state, scale, il, jacobian=False)
-        total += float(np.sum(ev.wfix * robust_cost(ev.r / sg, kind)))
-    return total + _prior_cost(state, pred, priors)
+            # coefficients held at a bound the gradient pushes them past take no part in the step
+            held = ((state.coef <= lo + 1e-9) & (gs[6:6 + A] > 0)) | ((state.coef >= hi - 1e-9) & (gs[6:6 + A] < 0))
+            free = np.ones(n_par, dtype=bool)
+            free[6:6 + A] = ~held
+            D = np.maximum(np.diag(Hs), 1e-9)
+            delta = np.zeros(n_par)
+            try:
+                delta[free] = -np.linalg.solve(Hs[np.ix_(free, free)] + lam * np.diag(D[free]), gs[free])
+            except np.linalg.LinAlgError:
+                lam *= 10
+                continue
+            state = _apply(state, delta, names, A, K, priors)
+        state = best[0]
+    stats = _stats(views, best[1], state, kind)
+    return FitResult(state, stats, best[2], it_total)
 
 
 def _prior_cost(state: FaceState, pred: FaceState, priors: Priors) -> float:
@@ -340,10 +341,9 @@ def _prior_cost(state: FaceState, pred: FaceState, priors: Priors) -> float:
             + float(np.sum((state.coef - pred.coef) ** 2 / np.square(priors.motion_coef_sd))))
 
 
-def _stats(views, geo, level, state, scale, img_levels, kind) -> dict:
+def _stats(views, evs, state, kind) -> dict:
     out = {}
-    for v, il in zip(views, img_levels):
-        ev = _eval_view(v, geo, level, state, scale, il, jacobian=False)
+    for v, ev in zip(views, evs):
         if not ev.valid.any():
             out[v.cam.name] = ViewStats(float("nan"), 0.0, 0.0, float("nan"))
             continue
@@ -362,3 +362,13 @@ def _stats(views, geo, level, state, scale, img_levels, kind) -> dict:
             ncc = float("nan")
         out[v.cam.name] = ViewStats(sg, inl, float(ev.valid.mean()), ncc)
     return out
+
+
+def _facing_weight(cosv: np.ndarray) -> np.ndarray:
+    """Trust in a sample seen at an angle: the surface's foreshortening blurs what its pixels show
+    (the texture the model was learnt from is sharper), so oblique samples count less."""
+    import os
+    p = float(os.environ.get("FACEPOW", "1"))
+    if p == 1:
+        return np.clip((cosv - MIN_FACING) * (1.0 / 0.3), 0.0, 1.0)
+    return np.clip(cosv, 0.0, 1.0) ** p * (cosv > MIN_FACING)

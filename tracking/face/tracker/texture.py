@@ -21,6 +21,7 @@ import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from capture.arrays import readonly
@@ -60,6 +61,10 @@ class TextureLevel:
         The triangle's vertices (``model.faces[tri]``).
     region : (N,) int8
         Index into :data:`REGIONS`.
+    border_distance : (N,) float64, model units
+        Distance of each sample from the outline of the textured area (on the full grid).
+    on_grid : (N,) bool
+        False for the extra samples of thin triangles (see :func:`texture_levels`).
     """
 
     spacing: float
@@ -71,13 +76,16 @@ class TextureLevel:
     bary: np.ndarray
     vertex_index: np.ndarray
     region: np.ndarray
+    border_distance: np.ndarray
+    on_grid: np.ndarray
 
     def __post_init__(self):
         for name, dt in (("rows", np.int32), ("cols", np.int32), ("tri", np.int32), ("vertex_index", np.int32),
                          ("region", np.int8)):
             object.__setattr__(self, name, readonly(getattr(self, name), dt))
-        object.__setattr__(self, "xy", readonly(self.xy, np.float64))
-        object.__setattr__(self, "bary", readonly(self.bary, np.float64))
+        for name in ("xy", "bary", "border_distance"):
+            object.__setattr__(self, name, readonly(getattr(self, name), np.float64))
+        object.__setattr__(self, "on_grid", readonly(self.on_grid, bool))
 
     @property
     def n(self) -> int:
@@ -104,7 +112,7 @@ class TextureLevel:
         """The samples selected by a boolean mask or an index array (same grid)."""
         k = np.asarray(keep)
         return TextureLevel(self.spacing, self.grid_shape, self.rows[k], self.cols[k], self.xy[k], self.tri[k],
-                            self.bary[k], self.vertex_index[k], self.region[k])
+                            self.bary[k], self.vertex_index[k], self.region[k], self.border_distance[k], self.on_grid[k])
 
 
 def _front_triangles(v: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -139,36 +147,65 @@ def _locate(points: np.ndarray, v: np.ndarray, faces: np.ndarray, usable: np.nda
 
 
 @functools.lru_cache(maxsize=8)
-def _levels_cached(source: str, faces_bytes: bytes, v_bytes: bytes, spacings: tuple[float, ...]) -> tuple[TextureLevel, ...]:
+def _levels_cached(source: str, faces_bytes: bytes, v_bytes: bytes, spacings: tuple[float, ...],
+                   min_per_triangle: tuple[int, ...]) -> tuple[TextureLevel, ...]:
     faces = np.frombuffer(faces_bytes, dtype=np.int32).reshape(-1, 3)
     v = np.frombuffer(v_bytes, dtype=np.float64).reshape(-1, 3)
     usable = _front_triangles(v, faces)
     eyeball = np.isin(faces, EYEBALL_VERTICES).any(axis=1)
     x0, x1, y0, y1 = TEXTURE_BOUNDS
     out = []
-    for h in spacings:
+    for h, min_per in zip(spacings, min_per_triangle):
         cols_n = int(np.floor((x1 - x0) / h)) + 1
         rows_n = int(np.floor((y1 - y0) / h)) + 1
         cc, rr = np.meshgrid(np.arange(cols_n), np.arange(rows_n))
         xy = np.stack([x0 + cc.ravel() * h, y1 - rr.ravel() * h], axis=1)
         tri, bary = _locate(xy, v, faces, usable)
         ok = tri >= 0
-        tri = tri[ok]
+        rows, cols, xy, tri, bary = rr.ravel()[ok], cc.ravel()[ok], xy[ok], tri[ok], bary[ok]
+        on_grid = np.ones(len(tri), dtype=bool)
+        mask = np.zeros((rows_n, cols_n), np.uint8)
+        mask[rows, cols] = 1
+        dist = cv2.distanceTransform(np.pad(mask, 1), cv2.DIST_L2, 5)[1:-1, 1:-1] * h
+        # thin triangles (the lids, the lips) get samples of their own: they carry the eyes'
+        # closing and the mouth's line, and a grid that skips them would not see those move
+        counts = np.bincount(tri, minlength=len(faces))
+        extra_t, extra_b = [], []
+        for t in np.nonzero(usable & (counts < min_per))[0]:
+            for b in _EXTRA_BARY[: min_per - counts[t]]:
+                extra_t.append(t)
+                extra_b.append(b)
+        if extra_t:
+            et = np.array(extra_t)
+            eb = np.array(extra_b)
+            exy = np.einsum("nck,nc->nk", v[faces[et]][:, :, :2], eb)
+            ec = np.clip(np.round((exy[:, 0] - x0) / h), 0, cols_n - 1).astype(int)
+            er = np.clip(np.round((y1 - exy[:, 1]) / h), 0, rows_n - 1).astype(int)
+            rows, cols = np.concatenate([rows, er]), np.concatenate([cols, ec])
+            xy, tri, bary = np.concatenate([xy, exy]), np.concatenate([tri, et]), np.concatenate([bary, eb])
+            on_grid = np.concatenate([on_grid, np.zeros(len(et), dtype=bool)])
         out.append(TextureLevel(
             spacing=float(h),
             grid_shape=(rows_n, cols_n),
-            rows=rr.ravel()[ok],
-            cols=cc.ravel()[ok],
-            xy=xy[ok],
+            rows=rows,
+            cols=cols,
+            xy=xy,
             tri=tri,
-            bary=bary[ok],
+            bary=bary,
             vertex_index=faces[tri],
             region=eyeball[tri].astype(np.int8),
+            border_distance=dist[rows, cols],
+            on_grid=on_grid,
         ))
     return tuple(out)
 
 
-def texture_levels(model: CandideModel, spacings: Sequence[float] = (0.02, 0.04, 0.08)) -> tuple[TextureLevel, ...]:
+#: Barycentric points given to triangles the grid misses: the centroid, then towards each corner.
+_EXTRA_BARY = np.array([[1 / 3, 1 / 3, 1 / 3], [2 / 3, 1 / 6, 1 / 6], [1 / 6, 2 / 3, 1 / 6], [1 / 6, 1 / 6, 2 / 3]])
+
+
+def texture_levels(model: CandideModel, spacings: Sequence[float] = (0.02, 0.04, 0.08), *,
+                   min_per_triangle: int | Sequence[int] = 3) -> tuple[TextureLevel, ...]:
     """Texture sample grids of the model, finest first.
 
     Parameters
@@ -177,6 +214,10 @@ def texture_levels(model: CandideModel, spacings: Sequence[float] = (0.02, 0.04,
     spacings : sequence of float, model units
         Grid steps (the default: about 4,800, 1,200 and 300 samples; at 640 x 480 with the face
         120-150 px wide one model unit is 100-125 px).
+    min_per_triangle : int or sequence of int (one per level), 0 to 4
+        Every front-facing triangle with fewer grid samples gets extra samples (its centroid, then
+        points towards its corners) up to this many; they are placed in the grid cell nearest to
+        them (the cell may hold another sample too).
 
     Returns
     -------
@@ -187,7 +228,8 @@ def texture_levels(model: CandideModel, spacings: Sequence[float] = (0.02, 0.04,
         raise InputError(f"texture_levels: spacings must be in [0.002, 0.5] model units, got {spacings}")
     v = np.ascontiguousarray(model.vertices0, dtype=np.float64)
     f = np.ascontiguousarray(model.faces, dtype=np.int32)
-    return _levels_cached(model.source, f.tobytes(), v.tobytes(), sp)
+    mpt = np.broadcast_to(np.asarray(min_per_triangle, dtype=int), (len(sp),))
+    return _levels_cached(model.source, f.tobytes(), v.tobytes(), sp, tuple(int(np.clip(k, 0, 4)) for k in mpt))
 
 
 def texture_image(level: TextureLevel, values: np.ndarray, fill: float = np.nan) -> np.ndarray:

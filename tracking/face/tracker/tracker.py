@@ -36,7 +36,7 @@ from tracking.face.tracker.geometry import HeadPose
 from tracking.face.tracker.image import PreparedFrame, as_grey01, prepare_frame
 from tracking.face.tracker.initialise import box_landmarks, pose_from_views, refine_eyes
 from tracking.face.tracker.lost import Assessment, ResidualHistory, assess
-from tracking.face.tracker.photometric import initial_light, sh_basis
+from tracking.face.tracker.photometric import FixedBasis, initial_light
 from tracking.face.tracker.projection import camera_arrays, facing, project_samples
 from tracking.face.tracker.shaped import ShapedFace, shaped_face
 from tracking.face.tracker.solver import FaceState, FitResult, Priors, ViewInput, fit_frame, image_level_for, view_residuals
@@ -57,6 +57,8 @@ class TrackerSettings:
         Smallest face box the detector looks for, pixels.
     pyramid_levels : int
         Image pyramid levels prepared per frame.
+    smooth : float, pixels
+        Gaussian smoothing of each pyramid level before it is sampled.
     memory_every : int
         Keep a confident frame's texture every n frames.
     memory_confidence : float
@@ -68,16 +70,27 @@ class TrackerSettings:
     measure_scale : bool
         With two or more cameras, set the face's metric size from its triangulated eyes when it is
         first found (otherwise the model's metric convention, ``eye_corner_distance_m``, holds).
+    memory_policy : {"diverse", "recent"}
+        Which kept texture a new one replaces once the memory is full (see
+        :class:`~tracking.face.tracker.appearance.TextureMemory`).
+    world_up : (3,) float or None
+        The world's up direction: a face first found is taken to be upright and to look level
+        (perpendicular to it) towards the camera, turned only as its eye line shows (the rig's
+        world has +Y up; with a guessed camera the world is the camera's frame, up -Y). None: the
+        face is taken to look straight at the camera.
     """
 
     detect_every: int = 1
     min_face_px: float = 40.0
     pyramid_levels: int = 3
+    smooth: float = 0.8
     memory_every: int = 3
     memory_confidence: float = 0.7
     restart_confidence: float = 0.5
     priors: Priors = Priors()
     measure_scale: bool = True
+    memory_policy: str = "diverse"
+    world_up: tuple[float, float, float] | None = (0.0, 1.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -132,13 +145,14 @@ class FaceTracker:
         self.settings = settings
         self.detector = detector or (lambda img, min_size: detect(img, min_size=min_size))
         self.appearance: Appearance | None = None
-        self.memory = TextureMemory(len(face.levels))
+        self.memory = TextureMemory(len(face.levels), policy=settings.memory_policy)
         self.history = ResidualHistory()
         self.state: FaceState | None = None
         self.prev: FaceState | None = None
         self.frames_seen = 0
         self.frames_since_search = 0
-        self._sh = tuple(sh_basis(g.normals) for g in face.geometry)
+        self._ones = FixedBasis(tuple(np.ones((g.n, 1)) for g in face.geometry))
+        self.state_light: dict = {}
 
     # ------------------------------------------------------------------ helpers
     def _roi(self, cam, state: FaceState, margin: float = 0.3):
@@ -158,7 +172,7 @@ class FaceTracker:
             out.append(~occluded(pv.px, pv.X_cam[:, 2], self.face.model.faces, ps.px, ps.X_cam[:, 2]))
         return tuple(out)
 
-    def _views(self, images: Mapping[str, np.ndarray], state: FaceState, bases) -> list[ViewInput]:
+    def _views(self, images: Mapping[str, np.ndarray], state: FaceState, appearance) -> list[ViewInput]:
         views = []
         for name, img in images.items():
             if name not in self.arrays:
@@ -170,8 +184,8 @@ class FaceTracker:
             w, h = cam.size
             if roi[2] < 0 or roi[3] < 0 or roi[0] > w or roi[1] > h:
                 continue
-            frame = prepare_frame(img, self.settings.pyramid_levels, roi=roi)
-            views.append(ViewInput(cam, frame, bases, self._masks(cam, state)))
+            frame = prepare_frame(img, self.settings.pyramid_levels, roi=roi, smooth=self.settings.smooth)
+            views.append(ViewInput(cam, frame, appearance, self._masks(cam, state)))
         return views
 
     def _spacing_px(self, cam, pose: HeadPose, spacing: float) -> float:
@@ -190,7 +204,7 @@ class FaceTracker:
                 sg = max(1.4826 * float(np.median(np.abs(r[ok]))) if ok.any() else 1.0, 1e-3)
                 inl = np.abs(r) < 2.5 * sg
             else:
-                dummy = ViewInput(cam, view.frame, tuple(np.ones((gg.n, 1)) for gg in self.face.geometry), view.masks)
+                dummy = ViewInput(cam, view.frame, self._ones, view.masks)
                 warped, _, ok = view_residuals(dummy, g, li, FaceState(state.pose, state.coef, {cam.name: np.zeros(1)}),
                                                self.face.scale, il)
                 inl = np.ones_like(ok)
@@ -202,28 +216,39 @@ class FaceTracker:
             ws.append(w)
         return tx, ws
 
-    def _new_appearance(self, views: list[ViewInput], state: FaceState) -> Appearance:
-        """The first appearance: the cameras' textures of this frame, averaged (weighted)."""
-        albedo = []
+    def _new_appearance(self, views: list[ViewInput], state: FaceState) -> tuple[Appearance, dict]:
+        """The first appearance: this frame's textures, averaged over the cameras (each brought to the
+        first camera's gain), as the reference the later frames' lighting is relative to.
+
+        Returns the appearance and each camera's lighting coefficients with it.
+        """
+        normals = tuple(g.normals for g in self.face.geometry)
         per_view = [self._textures(v, state, fit_basis=False) for v in views]
+        albedo = []
+        gains = [1.0] * len(per_view)
         for li in range(len(self.face.geometry)):
             num = np.zeros(self.face.geometry[li].n)
             den = np.zeros_like(num)
             ref = None
-            for tx, ws in per_view:
+            for vi, (tx, ws) in enumerate(per_view):
                 t, w = np.nan_to_num(tx[li]), ws[li]
-                if ref is not None:  # bring each camera to the first one's gain
+                if ref is None:
+                    ref = (t, w)
+                else:
                     m = (w > 0) & (ref[1] > 0)
                     if m.sum() > 10:
-                        t = t * float(np.sum(ref[0][m] * t[m]) / max(np.sum(t[m] ** 2), 1e-12))
-                else:
-                    ref = (t, w)
+                        gains[vi] = float(np.sum(ref[0][m] * t[m]) / max(np.sum(t[m] ** 2), 1e-12)) if li == 0 else gains[vi]
+                    t = t * gains[vi]
                 num += w * t
                 den += w
             albedo.append(np.where(den > 0.05, num / np.maximum(den, 1e-12), np.nan))
-        for v, (tx, ws) in zip(views, per_view):
-            self.memory.add(tx, ws, initial_light()[:9])
-        return Appearance(tuple(albedo), self._sh)
+        lights = {}
+        for v, g, (tx, ws) in zip(views, gains, per_view):
+            c = initial_light()
+            c[0] = 1.0 / g
+            lights[v.cam.name] = c
+            self.memory.add(tx, ws, c)
+        return Appearance(tuple(albedo), normals), lights
 
     def _prediction(self) -> FaceState:
         s, p = self.state, self.prev
@@ -254,7 +279,8 @@ class FaceTracker:
         if self.state is None:
             return self._search(images)
         pred = self._prediction()
-        views = self._views(images, pred, self.appearance.bases())
+        pred = FaceState(pred.pose, pred.coef, {k: self.appearance.fit_coefficients(c) for k, c in pred.light.items()})
+        views = self._views(images, pred, self.appearance)
         if not views:
             return self._lose("the face left every camera's view")
         res = fit_frame(views, self.face.geometry, self.face.scale, pred, prediction=pred, priors=self.settings.priors)
@@ -265,6 +291,8 @@ class FaceTracker:
         return FrameResult(True, res.state.pose, res.state.coef.copy(), verdict.confidence)
 
     def _lose(self, reason: str) -> FrameResult:
+        if self.state is not None:
+            self.state_light = dict(self.state.light)  # the light when last seen: where a restart begins
         self.state = None
         self.prev = None
         self.frames_since_search = 0
@@ -276,14 +304,12 @@ class FaceTracker:
             if verdict.per_view.get(k, 0.0) >= self.settings.memory_confidence:
                 self.history.add(k, st.sigma)
         if (self.frames_seen % self.settings.memory_every == 0 and verdict.confidence >= self.settings.memory_confidence):
-            bases = self.appearance.bases()
             for v in views:
                 if verdict.per_view.get(v.cam.name, 0.0) < self.settings.memory_confidence:
                     continue
-                vv = ViewInput(v.cam, v.frame, bases, self._masks(v.cam, res.state))
+                vv = ViewInput(v.cam, v.frame, self.appearance, self._masks(v.cam, res.state))
                 tx, ws = self._textures(vv, res.state, fit_basis=True)
-                key = res.state.light[v.cam.name][:9] / max(abs(res.state.light[v.cam.name][0]), 1e-9)
-                self.memory.add(tx, ws, key)
+                self.memory.add(tx, ws, res.state.light[v.cam.name])
             self.appearance = self.memory.refit(self.appearance)
 
     def _search(self, images: Mapping[str, np.ndarray]) -> FrameResult:
@@ -302,25 +328,28 @@ class FaceTracker:
             landmarks[name] = refine_eyes(as_grey01(img), lm, d.box[2])
         if not landmarks:
             return FrameResult(False, None, None, 0.0, "no face found")
-        pose, scale = pose_from_views(landmarks, self.cameras, self.face)
+        pose, scale = pose_from_views(landmarks, self.cameras, self.face, up_world=self.settings.world_up)
         if self.appearance is None and scale is not None and self.settings.measure_scale:
             # several cameras see the face: its size is measured, not assumed
             ecd = scale * self.face.eye_corner_distance_m / self.face.scale
             if 0.05 < ecd < 0.14:
-                self.face = shaped_face(self.face.model, self.face.sigma, ecd, au_keys=self.face.au_keys,
-                                        spacings=tuple(lv.spacing for lv in self.face.levels))
+                self.face = shaped_face(self.face.model, self.face.sigma, ecd, au_keys=self.face.au_keys)
         light = {n: initial_light() for n in self.cameras}
         start = FaceState(pose, np.zeros(len(self.face.au_keys)), light)
         if self.appearance is None:
-            views = self._views(images, start, tuple(np.ones((g.n, 1)) for g in self.face.geometry))
+            views = self._views(images, start, self._ones)
             if not views:
                 return FrameResult(False, None, None, 0.0, "the face found is outside the cameras' views")
-            self.appearance = self._new_appearance(views, start)
+            self.appearance, lights = self._new_appearance(views, start)
+            start = FaceState(start.pose, start.coef, {**start.light, **lights})
             self.state, self.prev = start, None
             return FrameResult(True, start.pose, start.coef.copy(), 1.0)
         wide = Priors(coef_sd=self.settings.priors.coef_sd, motion_rot_sd=math.radians(20), motion_t_sd=0.05,
                       motion_coef_sd=np.inf, lower=self.settings.priors.lower, upper=self.settings.priors.upper)
-        views = self._views(images, start, self.appearance.bases())
+        if self.state_light:
+            start = FaceState(start.pose, start.coef, {**start.light, **self.state_light})
+        start = FaceState(start.pose, start.coef, {k: self.appearance.fit_coefficients(c) for k, c in start.light.items()})
+        views = self._views(images, start, self.appearance)
         if not views:
             return FrameResult(False, None, None, 0.0, "the face found is outside the cameras' views")
         res = fit_frame(views, self.face.geometry, self.face.scale, start, prediction=start, priors=wide,
