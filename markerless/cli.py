@@ -90,6 +90,19 @@ def cli(ctx: click.Context, verbose: int, quiet: int) -> None:
 @click.option("--board", metavar="SPEC", help="chessboard:COLSxROWS:SQUARE (inner corners) or charuco:COLSxROWS:SQUARE:MARKER:DICT[:legacy][:inverted] (squares); sizes in metres (or any unit: the rig is then in that unit).")
 @click.option("--camera", "cameras", nargs=2, multiple=True, metavar="NAME PATH", help="A camera and its board video or image glob (quote globs); repeat per camera, the first is the reference.")
 @click.option("--take", "take", type=click.Path(exists=True, file_okay=False), help="Calibrate from TAKE/calib/<camera>.* with the board of TAKE/take.json.")
+@click.option("--import", "import_path", type=click.Path(exists=True, dir_okay=False), metavar="FILE",
+              help="Convert a rig calibrated elsewhere instead: a Qualisys .qca.txt, a caliscope camera_array.toml "
+                   "(or config.toml), an anipose or Pose2Sim calibration TOML, or a rig.json. The world is turned "
+                   "Y up and scaled to metres; -o OUT.toml writes the anipose / Pose2Sim TOML (Z up, metres) instead "
+                   "of rig.json.")
+@click.option("--up", type=click.Choice(["x", "-x", "y", "-y", "z", "-z", "auto"]),
+              help="--import: the source world's up axis (default: the format's, Z for Qualisys, caliscope and "
+                   "Pose2Sim, Y for rig.json; auto: where the cameras' image-up directions agree).")
+@click.option("--units", type=click.Choice(["m", "cm", "mm", "auto"]),
+              help="--import of a TOML: its length unit (default auto: mm when the cameras stand over 30 units "
+                   "apart, else m; anipose writes its board's unit).")
+@click.option("--videos", type=click.Path(exists=True, file_okay=False), metavar="DIR",
+              help="--import: compare each camera's calibrated image size with DIR/<camera>.* (reported, not changed).")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="rig.json to write (.cameramodel files and an OpenCV YAML go beside it).")
 @click.option("--model", default="opencv8", show_default=True, type=click.Choice(["opencv4", "opencv5", "opencv8", "opencv12", "splined"]), help="Lens model.")
 @click.option("--world-from-board", type=click.IntRange(min=0), metavar="FRAME", help="Put the world frame on the board of this frame (e.g. lying on the floor) instead of camera 0.")
@@ -97,7 +110,8 @@ def cli(ctx: click.Context, verbose: int, quiet: int) -> None:
 @click.option("--intrinsics", type=click.Path(exists=True, dir_okay=False), help="Known intrinsics (rig.json or OpenCV YAML) to hold fixed for cameras of the same name.")
 @click.option("--report", type=click.Path(file_okay=False), metavar="DIR", help="Write residual, coverage and uncertainty plots (PNG) here.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
-def calibrate(board, cameras, take, output, model, world_from_board, every, intrinsics, report, as_json) -> None:
+def calibrate(board, cameras, take, import_path, up, units, videos, output, model, world_from_board, every, intrinsics,
+              report, as_json) -> None:
     """Calibrate one or more cameras from board images or videos.
 
     Corners are detected with OpenCV, each camera is seeded with cv2.calibrateCamera and all
@@ -109,9 +123,35 @@ def calibrate(board, cameras, take, output, model, world_from_board, every, intr
       markerless calibrate --board chessboard:9x6:0.025 \\
           --camera left 'calib/left*.jpg' --camera right 'calib/right*.jpg' -o rig.json
       markerless calibrate --take TAKE -o rig.json --report report/
+      markerless calibrate --import Calib.qca.txt -o rig.json --videos videos/
+      markerless calibrate --import rig.json -o calibration.toml    # for anipose / Pose2Sim
     """
     from capture.errors import InputError
 
+    if import_path:
+        if take or cameras or board:
+            raise InputError("--import converts a finished calibration: leave out --take, --camera and --board")
+        from markerless.calibrate_import_app import run as run_import
+
+        summary = run_import(import_path, output, up=up, units=units, videos=videos)
+        if as_json:
+            _print_result(summary, True)
+            return
+        click.echo(f"{summary['source']}: {summary['format']}, world {summary['up']} up, {summary['units']}")
+        for cam in summary["cameras"]:
+            click.echo(f"{cam['name']}: {cam['image_size'][0]}x{cam['image_size'][1]} {cam['model']}, centre "
+                       f"{', '.join(f'{v:.3f}' for v in cam['centre_m'])} m, {cam['distance_m']:.2f} m from the volume, "
+                       f"axis passes {cam['axis_miss_m']:.2f} m from it, image up {cam['up_tilt_deg']:.0f} deg from world up")
+        for s in summary["skipped"]:
+            click.echo(f"left out {s['name']}: {s['reason']}")
+        for v in summary.get("video_sizes", []):
+            click.echo(f"{v['name']}: {v['note']}" + ("" if v["match"] else " (the tracker must account for it)"))
+        for w in summary["warnings"]:
+            click.echo(f"warning: {w}", err=True)
+        click.echo(f"wrote {summary['output']} ({summary['output_world']})")
+        return
+    if up or units or videos:
+        raise InputError("--up, --units and --videos go with --import")
     if take and cameras:
         raise InputError("give either --take or --camera NAME PATH ..., not both")
     if take:
