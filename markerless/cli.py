@@ -498,11 +498,21 @@ _SYNTH_PRESETS = ["calib-stereo", "calib-ring4", "face-mono", "face-stereo", "wa
 @click.option("--fps", type=float, help="Frames per second.")
 @click.option("--motion", type=click.Path(dir_okay=False), help="BVH file driving the body (bvh4; also walk4, full).")
 @click.option("--noise", "noise", type=float, metavar="SIGMA", help="Sensor noise, grey levels (standard deviation).")
+@click.option("--keypoints", is_flag=True,
+              help="Body presets: also write each camera's projected truth joints as OpenPose BODY_25 JSON, one file "
+                   "per frame (TAKE/keypoints/<camera>/<camera>_<frame:012d>_keypoints.json); keypoints outside the "
+                   "image or hidden behind the body get confidence 0, as a detector's would.")
+@click.option("--keypoint-noise", type=click.FloatRange(0, 100), default=0.0, show_default=True, metavar="PX",
+              help="--keypoints: Gaussian noise added to each coordinate, pixels (standard deviation).")
+@click.option("--keypoint-dropout", type=click.FloatRange(0, 1, max_open=True), default=0.0, show_default=True,
+              metavar="FRAC", help="--keypoints: fraction of the visible keypoints dropped at random (confidence 0).")
+@click.option("--no-videos", is_flag=True, help="Write no videos: the truth (and --keypoints) only, in seconds.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing take folder (once the new one is complete).")
 @click.option("--workers", type=click.IntRange(min=1), help="Rendering processes (default: CPUs, at most 4).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @click.pass_context
-def synth(ctx, preset, spec, output, seed, cameras, size, seconds, fps, motion, noise, overwrite, workers, as_json) -> None:
+def synth(ctx, preset, spec, output, seed, cameras, size, seconds, fps, motion, noise, keypoints, keypoint_noise,
+          keypoint_dropout, no_videos, overwrite, workers, as_json) -> None:
     """Render a synthetic take with exact ground truth (TAKE/truth/).
 
     \b
@@ -517,6 +527,11 @@ def synth(ctx, preset, spec, output, seed, cameras, size, seconds, fps, motion, 
 
     Nothing is written unless the whole take renders: it is built in a temporary folder
     beside OUTPUT and renamed into place at the end.
+
+    \b
+    Truth keypoints for the keypoint tracker (track body --keypoints), no videos:
+      markerless synth --preset walk4 --size 640x480 --keypoints --keypoint-noise 2 \\
+          --keypoint-dropout 0.05 --no-videos -o TAKE
     """
     from capture.errors import InputError
     from markerless.synthetic.presets import SynthOptions, options_from_spec, parse_size, synthesize
@@ -530,6 +545,10 @@ def synth(ctx, preset, spec, output, seed, cameras, size, seconds, fps, motion, 
     else:
         opts = SynthOptions(preset=preset, seed=seed, cameras=cameras, size=parse_size(size) if size else None,
                             seconds=seconds, fps=fps, motion=motion, noise=noise)
+    from dataclasses import replace
+
+    opts = replace(opts, keypoints=opts.keypoints or keypoints, keypoint_noise=keypoint_noise or opts.keypoint_noise,
+                   keypoint_dropout=keypoint_dropout or opts.keypoint_dropout, videos=opts.videos and not no_videos)
     quiet = ctx.obj.get("quiet", 0) if ctx.obj else 0
     summary = synthesize(output, opts, overwrite=overwrite, progress=not quiet and not as_json and sys.stderr.isatty(),
                          workers=workers)

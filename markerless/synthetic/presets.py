@@ -15,6 +15,7 @@ Take layout (DESIGN.md)::
     TAKE/truth/boards.json    board pose per calibration frame
     TAKE/truth/body.json      skeleton motion (walk4, bvh4, full)
     TAKE/truth/face.json      head pose and animation units (face-mono, face-stereo, full)
+    TAKE/keypoints/<camera>/  with keypoints: truth OpenPose BODY_25 JSON per frame (body presets)
 """
 
 from __future__ import annotations
@@ -57,6 +58,15 @@ class SynthOptions:
         Gaussian sensor noise, grey levels (standard deviation).
     calib_frames : int or None
         Number of board poses in the calibration videos.
+    keypoints : bool
+        Also write each camera's projected truth keypoints as OpenPose BODY_25 JSON per frame
+        (:mod:`markerless.synthetic.keypoints`; body presets).
+    keypoint_noise : float
+        Their pixel noise (standard deviation per coordinate).
+    keypoint_dropout : float
+        Fraction of the visible keypoints dropped, in [0, 1).
+    videos : bool
+        False: write no videos (truth and keypoints only; a keypoint take renders in seconds).
     """
 
     preset: str
@@ -68,6 +78,10 @@ class SynthOptions:
     motion: Path | None = None
     noise: float | None = None
     calib_frames: int | None = None
+    keypoints: bool = False
+    keypoint_noise: float = 0.0
+    keypoint_dropout: float = 0.0
+    videos: bool = True
 
 
 @dataclass(frozen=True)
@@ -167,6 +181,12 @@ def _resolve(opts: SynthOptions) -> tuple[_Preset, SynthOptions]:
     noise = p.noise if opts.noise is None else float(opts.noise)
     if not (0 <= noise <= 64):
         raise InputError(f"--noise must be between 0 and 64 grey levels, not {opts.noise}")
+    if opts.keypoints and p.performance not in ("walk", "bvh", "full"):
+        raise InputError(f"preset {opts.preset} has no body: --keypoints needs walk4, bvh4 or full")
+    if not (0 <= float(opts.keypoint_noise) <= 100):
+        raise InputError(f"--keypoint-noise must be between 0 and 100 pixels, not {opts.keypoint_noise}")
+    if not (0 <= float(opts.keypoint_dropout) < 1):
+        raise InputError(f"--keypoint-dropout must be a fraction in [0, 1), not {opts.keypoint_dropout}")
     motion = opts.motion
     if p.performance == "bvh" and motion is None:
         raise InputError("preset bvh4 needs --motion FILE.bvh")
@@ -195,6 +215,7 @@ class _Plan:
     info: dict = field(default_factory=dict)
     cull_backfaces: bool = False  # safe (same pixels, ~10 % faster) for closed, outward-wound scenes
     face_track: Any = None  # the face truth (FaceTrack) of face takes
+    keypoints: Callable[..., dict] | None = None  # (folder, progress) -> summary: truth keypoints of body takes
 
 
 def _make_rig(p: _Preset, o: SynthOptions):
@@ -296,6 +317,11 @@ def _plan(p: _Preset, o: SynthOptions) -> _Plan:
         plan.frame_meshes = frame_meshes
         plan.cull_backfaces = not with_face  # the Candide mesh has folded (inward) eye-socket triangles
         plan.truth["body.json"] = lambda path: write_body_json(path, motion)
+        if o.keypoints:
+            from markerless.synthetic.keypoints import write_truth_keypoints
+
+            plan.keypoints = lambda folder, tick=None: write_truth_keypoints(
+                folder, rig, body, T, seed=o.seed, noise_px=o.keypoint_noise, dropout=o.keypoint_dropout, progress=tick)
         if with_face:
             from tracking.face.facefile import write_face_json
 
@@ -588,10 +614,18 @@ def synthesize(output: str | os.PathLike, options: SynthOptions, *, overwrite: b
     os.chmod(tmp, default_mode(directory=True))
     try:
         videos, calib = {}, {}
-        if plan.frame_meshes is not None:
+        if plan.frame_meshes is not None and o.videos:
             videos = _render_videos(plan, tmp / "videos", o, workers, progress)
-        if plan.board is not None:
+        if plan.board is not None and o.videos:
             calib = _render_board_videos(plan, tmp / "calib", o, workers, progress)
+        keypoints = None
+        if plan.keypoints is not None:
+            bar = _progress(progress, plan.n_frames, f"truth keypoints: {plan.n_frames} frames x {len(plan.rig)} cameras")
+            try:
+                keypoints = plan.keypoints(tmp / "keypoints", (lambda: bar.advance(0)) if bar else None)
+            finally:
+                if bar:
+                    bar.stop()
         truth = tmp / "truth"
         write_rig(truth / "rig.json", plan.rig)
         if plan.board is not None:
@@ -610,6 +644,8 @@ def synthesize(output: str | os.PathLike, options: SynthOptions, *, overwrite: b
                 **plan.info,
             }
         }
+        if keypoints is not None:
+            info["synthetic"]["keypoints"] = {k: v for k, v in keypoints.items() if k != "files"}
         if plan.board is not None:
             info["calib_fps"] = plan.fps if plan.n_frames == 0 else 10.0
         take = Take(root=tmp, fps=plan.fps, cameras=plan.rig.names, videos=videos,
@@ -630,6 +666,7 @@ def synthesize(output: str | os.PathLike, options: SynthOptions, *, overwrite: b
         "size": list(o.size),
         "seed": o.seed,
         "files": files,
+        **({"keypoints": keypoints} if keypoints is not None else {}),
     }
 
 
