@@ -1,6 +1,6 @@
 """Eigenfaces against OpenCV: detection (time, recall, false positives) and identification.
 
-Detection: the shipped eigenface model (tracking.face.detect.detect as it runs by default: its
+Detection: the shipped eigenface model (tracking.face.detection.detect.detect as it runs by default: its
 shipped MB-LBP first stage scanning the image, the model verifying the windows near its hits at
 each of its in-plane rotations, and upright only; the stride-2 grid, its maxima refined,
 detect(stride=2); every window scored, detect(stride=1); and with its prefilter,
@@ -14,7 +14,7 @@ false positive. Time is wall time per frame on this machine, single process, the
 frame (so that CPU steal, which comes and goes, weighs on each alike).
 
 Identification: 12 synthetic identities enrolled with 6 crops each, tested on 8 others each
-(poses within 15 degrees); ours (tracking.face.identify.FaceGallery, three metrics) and
+(poses within 15 degrees); ours (tracking.face.detection.identify.FaceGallery, three metrics) and
 cv2.face.EigenFaceRecognizer on the same 25 x 25 crops. Unknown rejection: 6 other people.
 
 LFW: ROC AUC on the held-out lfw_subset split (faces 70-99 against the 100 non-faces).
@@ -47,7 +47,7 @@ def _frames():
 
 
 def _score(boxes_per_frame, scenes):
-    from tracking.face.detect import match_detections
+    from tracking.face.detection.detect import match_detections
 
     found, fps = 0, 0
     for boxes, sc in zip(boxes_per_frame, scenes):
@@ -59,8 +59,8 @@ def _score(boxes_per_frame, scenes):
 
 
 def detection_rows() -> list[dict]:
-    from tracking.face.detect import detect
-    from tracking.face.eigenfaces import load_default
+    from tracking.face.detection.detect import detect
+    from tracking.face.detection.modelfile import load_default
 
     model = load_default()
     casc = cv2.CascadeClassifier(cv2.data.haarcascades + "haarcascade_frontalface_default.xml")
@@ -119,8 +119,8 @@ def detection_rows() -> list[dict]:
 def astronaut_rows() -> list[dict]:
     from skimage import data
 
-    from tracking.face.detect import box_iou, detect
-    from tracking.face.eigenfaces import load_default
+    from tracking.face.detection.detect import box_iou, detect
+    from tracking.face.detection.modelfile import load_default
 
     img = np.ascontiguousarray(data.astronaut()[:, :, ::-1])
     truth = np.array([[175.6, 62.2, 114.7, 114.7]])
@@ -142,7 +142,7 @@ def astronaut_rows() -> list[dict]:
 
 def identification_rows() -> list[dict]:
     from markerless.faces_training import render_identity_set
-    from tracking.face.identify import FaceGallery
+    from tracking.face.detection.identify import FaceGallery
 
     ids = list(range(20000, 20012))
     enrol, le = render_identity_set(ids, 6, seed=1)
@@ -172,8 +172,10 @@ def identification_rows() -> list[dict]:
 
 
 def lfw_rows() -> list[dict]:
-    from tracking.face.eigenfaces import EigenfaceModel, load_default
-    from tracking.face.train import evaluate_lfw, lfw_evaluation_split, lfw_training_faces, roc_auc
+    from tracking.face.detection.eigenfaces import EigenfaceModel
+    from tracking.face.detection.evaluate import evaluate_lfw, roc_auc
+    from tracking.face.detection.modelfile import load_default
+    from tracking.face.detection.training_data import lfw_evaluation_split, lfw_training_faces
 
     faces, nonfaces = lfw_evaluation_split()
     base = EigenfaceModel.fit(lfw_training_faces(), n_components=5, detrend="mean", min_std=0.0)

@@ -7,10 +7,10 @@ and "validation 3" (twelve 3 s takes, as long as the bar's), the sets trials, ``
 ``TRACK_MARGIN`` and the follower's frame limits are chosen on; the issue's bar (two 3 s face-mono
 takes and one 3 s face-stereo take, 360 camera frames) and the tests' short takes (90 frames).
 Each camera frame is scanned once, down to 7 score units under the model's threshold (2,640
-frames: 10 min with two processes on a 2-core machine, session 13); the candidates are kept in
+frames: 10 min with two processes on a 2-core machine, 2026-12-21); the candidates are kept in
 ``--dump`` and the table is computed from them: recall and false positives per frame of every
 frame on its own (``detect``, margin 0) and followed from frame to frame
-(:func:`tracking.face.follow.follow_step`) at several track margins, ``max_tracked_frames`` and
+(:func:`tracking.face.detection.follow.follow_step`) at several track margins, ``max_tracked_frames`` and
 ``max_missed_frames``. A detection finds the face as in ``tests/markerless/test_face_takes.py``:
 centre within 10 % of the truth box's width, width 0.7-1.4 times the truth's. ``--offsets`` adds
 rows at thresholds above or below the model's (within the scan's depth); the last line names the
@@ -73,7 +73,7 @@ def _opened(model_path: Path, folder: Path) -> tuple:
     from capture.frames import iter_frames
     from capture.take import Take
     from markerless.face_truth import truth_face_boxes
-    from tracking.face.modelfile import load_model
+    from tracking.face.detection.modelfile import load_model
 
     return load_model(model_path), truth_face_boxes(folder), lambda: iter_frames(Take.open(folder))
 
@@ -81,7 +81,7 @@ def _opened(model_path: Path, folder: Path) -> tuple:
 def _scan_take(args) -> tuple[int, dict]:
     """One take's ``(seed, {camera: [(boxes, scores, truth box), ...]})`` (a worker of :func:`scan`)."""
     model_path, folder, seed, scan_kw = args
-    from tracking.face.detect import DEFAULT_ANGLES, candidates
+    from tracking.face.detection.detect import DEFAULT_ANGLES, candidates
 
     model, truth, frames_of = _opened(model_path, folder)
     rows: dict = {}
@@ -96,8 +96,8 @@ def _scan_take(args) -> tuple[int, dict]:
 def scan(model_path: Path, root: Path, jobs: int = 1, **scan_kw) -> dict:
     """``{"threshold": t, "takes": {seed: {camera: [(boxes (N, 4), scores (N,), truth box (4,)), ...]}}}``:
     each frame's candidate windows down to ``threshold - DEPTH``, ``jobs`` takes at a time; ``scan_kw``
-    (``stride``, ``coarse_margin``) as :func:`~tracking.face.detect.candidates` takes them."""
-    from tracking.face.modelfile import load_model
+    (``stride``, ``coarse_margin``) as :func:`~tracking.face.detection.detect.candidates` takes them."""
+    from tracking.face.detection.modelfile import load_model
 
     return {"threshold": load_model(model_path).threshold, "takes": _every_take(_scan_take, model_path, root, scan_kw, jobs)}
 
@@ -118,13 +118,13 @@ def _live_take(args) -> tuple[int, tuple[int, int, int]]:
     """One take's ``(seed, (frames, found, false positives))`` with ``follow_faces`` as it ships
     (a worker of :func:`live`)."""
     model_path, folder, seed, first_stage = args
-    from tracking.face.detect import match_detections
-    from tracking.face.follow import follow_faces
+    from tracking.face.detection.detect import match_detections
+    from tracking.face.detection.follow import follow_faces
 
     model, truth, frames_of = _opened(model_path, folder)
     kw = {}
     if first_stage is not None:
-        from tracking.face.cascade import load_cascade
+        from tracking.face.detection.cascadefile import load_cascade
 
         kw["first_stage"] = None if first_stage == "none" else load_cascade(first_stage)
     per_cam: dict = {}
@@ -142,7 +142,7 @@ def _live_take(args) -> tuple[int, tuple[int, int, int]]:
 
 def live(model_path: Path, root: Path, jobs: int = 1, first_stage: str | None = None) -> None:
     """Print each set's recall and false positives per frame with the faces followed as
-    ``markerless detect faces VIDEO`` follows them (:func:`~tracking.face.follow.follow_faces`
+    ``markerless detect faces VIDEO`` follows them (:func:`~tracking.face.detection.follow.follow_faces`
     with its defaults, every frame), ``jobs`` takes at a time; ``first_stage``: a cascade file
     to scan with (``"none"``: no first stage), default as ``follow_faces`` ships."""
     done = _every_take(_live_take, model_path, root, first_stage, jobs)
@@ -155,8 +155,8 @@ def live(model_path: Path, root: Path, jobs: int = 1, first_stage: str | None = 
 def evaluate(dump: dict, margin: float, max_tracked: int = 10, max_missed: int = 0) -> dict:
     """Per set: (frames, found, false positives, {seed: recall}) at one track margin (0: every
     frame on its own) and the follower's frame limits."""
-    from tracking.face.detect import match_detections
-    from tracking.face.follow import follow_step
+    from tracking.face.detection.detect import match_detections
+    from tracking.face.detection.follow import follow_step
 
     thr = dump["threshold"]
     follow, lo = margin > 0, dump["threshold"] - margin
@@ -198,7 +198,7 @@ def _row(settings) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("model", type=Path, help="an eigenface model (.npz), e.g. tracking/face/data/eigenfaces_default.npz")
+    ap.add_argument("model", type=Path, help="an eigenface model (.npz), e.g. tracking/face/detection/data/eigenfaces_default.npz")
     ap.add_argument("--takes", type=Path, default=Path("out/face-takes"), help="where the takes are rendered (kept)")
     ap.add_argument("--dump", type=Path, help="keep the scanned candidates here; read them back if the file exists")
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
@@ -208,7 +208,7 @@ def main(argv=None) -> int:
     ap.add_argument("--stride", type=int, default=1, help="the scan's first pass: 1 every window (default), 2 the grid")
     ap.add_argument("--coarse-margin", type=float, default=None,
                     help="with --stride 2: how far under the threshold grid maxima are refined (default "
-                         "tracking.face.detect.COARSE_MARGIN)")
+                         "tracking.face.detection.detect.COARSE_MARGIN)")
     ap.add_argument("--live", action="store_true",
                     help="follow the faces of every take with follow_faces as it ships and print each set's figures "
                          "(no dump, no table)")

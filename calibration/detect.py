@@ -42,8 +42,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from capture.errors import CalibrationError, InputError, VideoError
-from capture.video import VideoReader, probe
+from capture.errors import CalibrationError, FileFormatError, InputError, VideoError
+from capture.video import VideoReader, is_video, media_kind, probe
 from calibration.board import BoardSpec, parse_board_spec
 
 __all__ = [
@@ -61,11 +61,6 @@ __all__ = [
     "MIN_CORNERS",
 ]
 
-VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".m4v", ".webm", ".mpg", ".mpeg", ".wmv", ".flv", ".ts")
-"""File name suffixes treated as videos (anything else is an image or a glob of images)."""
-
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".pgm", ".ppm", ".pbm", ".jp2", ".exr")
-"""Image file suffixes kept when a folder is given instead of a glob."""
 
 MIN_CORNERS = 6
 """A partial (ChArUco) view with fewer corners, or with all corners on one grid line, is dropped."""
@@ -357,9 +352,19 @@ def natural_key(path: str | os.PathLike) -> list:
 
 
 def is_video_path(path: str | os.PathLike) -> bool:
-    """True when ``path`` names a video file (by suffix; globs are never videos)."""
+    """True when ``path`` names a video file (any container FFmpeg decodes, found by probing the
+    file, :func:`capture.video.is_video`; globs are never videos)."""
     s = str(path)
-    return not globlib.has_magic(s) and Path(s).suffix.lower() in VIDEO_SUFFIXES
+    return not globlib.has_magic(s) and is_video(s)
+
+
+def _is_image(path: Path) -> bool:
+    """Whether a file in a folder of images is one (probed, :func:`capture.video.media_kind`; other
+    files there, notes or videos, are left out)."""
+    try:
+        return media_kind(path) == "image"
+    except FileFormatError:
+        return False
 
 
 def list_images(pattern: str | os.PathLike, *, camera: str = "") -> list[Path]:
@@ -375,7 +380,7 @@ def list_images(pattern: str | os.PathLike, *, camera: str = "") -> list[Path]:
     if globlib.has_magic(s):
         paths = [Path(p) for p in globlib.glob(os.path.expanduser(s)) if Path(p).is_file()]
     elif Path(s).is_dir():
-        paths = [p for p in Path(s).iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES]
+        paths = [p for p in Path(s).iterdir() if p.is_file() and _is_image(p)]
     elif Path(s).is_file():
         paths = [Path(s)]
     else:
@@ -580,7 +585,7 @@ def detect_source(
 ) -> CameraDetections:
     """Detect the board in a camera's source: a video file, an image glob, a folder or a list.
 
-    A path with a video suffix (:data:`VIDEO_SUFFIXES`) is a video (:func:`detect_video`, with
+    A video file (probed, :func:`is_video_path`) is a video (:func:`detect_video`, with
     ``offset``); anything else is images (:func:`detect_images`).
     """
     if not isinstance(source, (list, tuple)) and is_video_path(source):

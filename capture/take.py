@@ -5,7 +5,7 @@ On disk a take is a folder::
     TAKE/take.json            {"format": "markerless.take", "version": 1, "fps": 30.0,
                                "cameras": ["left", "right"], "frame_offsets": {"left": 0, "right": 7},
                                "board": "chessboard:9x6:0.025"}      (board: when calib/ exists)
-    TAKE/videos/<camera>.<ext>     ext: mp4, mkv, avi or mov
+    TAKE/videos/<camera>.<ext>     any video FFmpeg decodes (.mp4, .mkv, .wmv, ...), found by its content
     TAKE/calib/<camera>.<ext>      optional board videos
 
 Offsets: take frame ``t`` of camera ``c`` is video frame ``t + frame_offsets[c]``; a
@@ -31,7 +31,7 @@ import numpy as np
 
 from capture.errors import CameraError, FileFormatError, InputError, VideoError
 from capture.jsonfile import read_json, require, write_json
-from capture.video import VIDEO_EXTENSIONS, VideoInfo, frame_times, probe
+from capture.video import VideoInfo, frame_times, is_video, media_kind, probe
 
 __all__ = [
     "TAKE_FORMAT",
@@ -52,24 +52,39 @@ def _frozen_map(d: Mapping | None) -> Mapping:
 
 
 def find_video(folder: Path, camera: str) -> Path | None:
-    """The video ``folder/<camera>.<ext>`` (ext in :data:`capture.video.VIDEO_EXTENSIONS`,
-    any letter case), or None.
+    """The video ``folder/<camera>.<ext>`` (any extension: a video is recognised by probing its
+    content, :func:`capture.video.media_kind`), or None.
+
+    A still image of that name (a thumbnail) is not the camera's video. When no file of that name
+    is a video, the one file that is neither a video nor an image is returned all the same (a
+    damaged video: reading it then says what is wrong with it, instead of the camera looking
+    absent).
 
     Raises
     ------
     CameraError
-        More than one file matches (e.g. ``left.mp4`` and ``left.mkv``).
+        More than one video matches (e.g. ``left.mp4`` and ``left.mkv``), or no video and several
+        unreadable files.
     """
     if not folder.is_dir():
         return None
-    hits = sorted(
-        p for p in folder.iterdir() if p.stem == camera and p.suffix.lower() in VIDEO_EXTENSIONS and p.is_file()
-    )
-    if len(hits) > 1:
-        raise CameraError(
-            f"camera '{camera}': several videos in {folder}: {', '.join(p.name for p in hits)}; keep one"
-        )
-    return hits[0] if hits else None
+    kinds = {}
+    for p in sorted(folder.iterdir()):
+        if p.stem == camera and p.is_file():
+            try:
+                kinds[p] = media_kind(p)
+            except FileFormatError:
+                kinds[p] = "unreadable"
+    for kind in ("video", "unreadable"):
+        hits = [p for p, k in kinds.items() if k == kind]
+        if len(hits) > 1:
+            raise CameraError(
+                f"camera '{camera}': several {'videos' if kind == 'video' else 'files'} in {folder}: "
+                f"{', '.join(p.name for p in hits)}; keep one"
+            )
+        if hits:
+            return hits[0]
+    return None
 
 
 @dataclass(frozen=True)
@@ -222,7 +237,7 @@ class Take:
                 continue
             p = find_video(root / "videos", c)
             if p is None:
-                missing.append(f"'{c}' (videos/{c}.mp4|mkv|avi|mov)")
+                missing.append(f"'{c}' (videos/{c}.<ext>, a video FFmpeg decodes)")
             else:
                 videos[c] = p
         if missing and require_videos:
@@ -240,7 +255,7 @@ class Take:
     @classmethod
     def _infer(cls, root: Path) -> Take:
         vdir = root / "videos"
-        files = sorted(p for p in vdir.iterdir() if p.is_file() and p.suffix.lower() in VIDEO_EXTENSIONS) if vdir.is_dir() else []
+        files = sorted(p for p in vdir.iterdir() if p.is_file() and is_video(p)) if vdir.is_dir() else []
         if not files:
             raise FileFormatError(
                 root / "take.json", "file not found, and no videos in videos/; a take folder needs take.json or videos/<camera>.mp4"
@@ -276,10 +291,18 @@ class Take:
         names : iterable of str, optional
         frame_offsets : mapping, optional
             Default 0 for every camera.
+
+        Raises
+        ------
+        FileFormatError
+            A path that is missing, a still image, or neither a video nor an image (naming it).
         """
         paths = [Path(p) for p in paths]
         if not paths:
             raise InputError("Take.from_videos needs at least one video")
+        for p in paths:  # any container FFmpeg decodes, whatever its name; not a still image
+            if media_kind(p) != "video":
+                raise FileFormatError(p, "a still image, not a video; give one video file per camera")
         names = [p.stem for p in paths] if names is None else [str(n) for n in names]
         if len(names) != len(paths):
             raise InputError(f"{len(names)} names for {len(paths)} videos")
@@ -483,7 +506,7 @@ def check_take(take: Take | str | os.PathLike, *, fps_tolerance: float = 0.01) -
         vdir = take.root / "videos"
         if vdir.is_dir():
             for f in sorted(vdir.iterdir()):
-                if f.suffix.lower() in VIDEO_EXTENSIONS and f.stem not in listed:
+                if f.stem not in listed and f.is_file() and is_video(f):
                     problems.append(
                         CameraProblem(
                             f.stem, "unlisted", "warning",

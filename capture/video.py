@@ -27,11 +27,13 @@ import av
 import cv2
 import numpy as np
 
-from capture.errors import InputError, VideoError
-from capture.video_writer import VIDEO_EXTENSIONS, VideoWriter, _ffmpeg_message
+from capture.errors import FileFormatError, InputError, VideoError
+from capture.video_writer import WRITABLE_EXTENSIONS, VideoWriter, _ffmpeg_message
 
 __all__ = [
-    "VIDEO_EXTENSIONS",
+    "WRITABLE_EXTENSIONS",
+    "media_kind",
+    "is_video",
     "VideoInfo",
     "probe",
     "frame_times",
@@ -87,7 +89,7 @@ class VideoInfo:
 
 def _open_container(path: Path):
     if not path.exists():
-        raise VideoError(f"video {path} not found; check the file name (takes expect videos/<camera>.mp4|mkv|avi|mov)")
+        raise VideoError(f"video {path} not found; check the file name (takes expect videos/<camera>.<ext>, any video FFmpeg decodes)")
     if path.is_dir():
         raise VideoError(f"{path} is a folder, not a video file")
     try:
@@ -100,6 +102,65 @@ def _open_container(path: Path):
         container.close()
         raise VideoError(f"{path} has no video stream")
     return container
+
+
+def _still_image_format(name: str) -> bool:
+    """Whether an FFmpeg demuxer name (comma-separated aliases) is one that reads still images:
+    ``image2`` (a numbered sequence or one file) or one of the single-image ``*_pipe`` demuxers
+    (``png_pipe``, ``jpeg_pipe``, ``tiff_pipe``, ...)."""
+    return any(n == "image2" or n.endswith("_pipe") for n in name.split(","))
+
+
+def media_kind(path: str | os.PathLike) -> str:
+    """What a file holds, found by probing its content with FFmpeg (PyAV), not from its name.
+
+    A container FFmpeg opens with a video stream is a video (``.mp4``, ``.wmv``, ``.webm``, a
+    camera's ``.dat``, ...), unless FFmpeg reads it with a still-image demuxer; anything else is an
+    image when OpenCV decodes it.
+
+    Parameters
+    ----------
+    path : path-like
+
+    Returns
+    -------
+    kind : {"video", "image"}
+
+    Raises
+    ------
+    FileFormatError
+        The file is missing, a folder, or neither a video FFmpeg decodes nor an image OpenCV reads
+        (the message names it).
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FileFormatError(path, "no such file")
+    if path.is_dir():
+        raise FileFormatError(path, "a folder, not an image or video file")
+    try:
+        with av.open(str(path), mode="r") as container:
+            if not container.streams.video:
+                reason = "FFmpeg finds no video stream in it"
+            elif _still_image_format(container.format.name):
+                reason = "FFmpeg reads it as a still image"
+            else:
+                return "video"
+    except (av.FFmpegError, OSError, ValueError) as e:
+        reason = f"FFmpeg cannot open it: {_ffmpeg_message(e)}"
+    # an image OpenCV decodes (at an eighth of its size: enough to know it is one)
+    if cv2.imread(str(path), cv2.IMREAD_REDUCED_GRAYSCALE_8) is not None:
+        return "image"
+    raise FileFormatError(path, f"neither a video FFmpeg decodes nor an image OpenCV reads ({reason}); "
+                                "give a video or an image file")
+
+
+def is_video(path: str | os.PathLike) -> bool:
+    """Whether ``path`` is a video file (:func:`media_kind`); False for anything else, including
+    images, missing files and files that are neither."""
+    try:
+        return media_kind(path) == "video"
+    except FileFormatError:
+        return False
 
 
 def _info_from_container(path: Path, container) -> VideoInfo:

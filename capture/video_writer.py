@@ -22,10 +22,11 @@ import numpy as np
 from capture.errors import InputError, ShapeError, VideoError
 from capture.jsonfile import atomic_path
 
-__all__ = ["VIDEO_EXTENSIONS", "VideoWriter"]
+__all__ = ["WRITABLE_EXTENSIONS", "VideoWriter"]
 
-#: File extensions a take's videos may have, in lookup order.
-VIDEO_EXTENSIONS = (".mp4", ".mkv", ".avi", ".mov")
+#: File extensions :class:`VideoWriter` writes (the container follows the extension). Reading takes any
+#: container FFmpeg decodes, whatever its name (:func:`capture.video.media_kind`).
+WRITABLE_EXTENSIONS = (".mp4", ".mkv", ".avi", ".mov")
 
 _CONTAINER_FORMATS = {".mp4": "mp4", ".mkv": "matroska", ".avi": "avi", ".mov": "mov"}
 
@@ -106,7 +107,7 @@ class VideoWriter:
         self.path = Path(path)
         ext = self.path.suffix.lower()
         if ext not in _CONTAINER_FORMATS:
-            raise InputError(f"{self.path}: video extension must be one of {', '.join(VIDEO_EXTENSIONS)}")
+            raise InputError(f"{self.path}: video extension must be one of {', '.join(WRITABLE_EXTENSIONS)}")
         try:
             w, h = (int(size[0]), int(size[1]))
         except (TypeError, ValueError, IndexError):

@@ -228,7 +228,7 @@ def detect() -> None:
               help="Videos: every frame on its own. By default a face found in two frames is kept in the next "
                    "ones (up to 20 frames after it last reached the threshold, and through a frame where it is "
                    "not seen) while a window near it scores above a lower threshold "
-                   "(tracking.face.follow.TRACK_MARGIN under it); such detections are marked tracked.")
+                   "(tracking.face.detection.follow.TRACK_MARGIN under it); such detections are marked tracked.")
 def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, frame_step, max_frames, scan,
                  every_window, no_track) -> None:
     """Find faces in images or videos with the eigenface detector.
@@ -242,17 +242,17 @@ def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, fr
     files or videos (every frame, or every N-th); in a video a face is followed from frame to
     frame through frames where it scores low (turned away, in shadow) unless --no-track.
     """
-    from tracking.face.detect_files import iter_detect_files
-    from tracking.face.eigenfaces import EigenfaceModel, load_default
+    from tracking.face.detection.detect_files import iter_detect_files
+    from tracking.face.detection.modelfile import load_default, load_model
 
-    model = EigenfaceModel.load(model_path) if model_path else load_default()
+    model = load_model(model_path) if model_path else load_default()
     if every_window:
         scan = "every-window"
     kwargs = {"min_size": min_size, "max_size": max_size, "threshold": threshold}
     kwargs.update({"first-stage": {}, "grid": {"stride": 2}, "every-window": {"stride": 1}}[scan])
     if scan == "first-stage" and model_path:
-        from tracking.face.cascade import first_stage_path, load_cascade
-        from tracking.face.staged import trained_for
+        from tracking.face.detection.cascadefile import first_stage_path, load_cascade
+        from tracking.face.detection.staged import trained_for
 
         fs_path = first_stage_path(model_path)
         if fs_path.is_file():
@@ -282,7 +282,7 @@ def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, fr
 
 @cli.command("train-eigenfaces", context_settings=CONTEXT)
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=str),
-              help="Where to write the model (default: the shipped tracking/face/data/eigenfaces_default.npz).")
+              help="Where to write the model (default: the shipped tracking/face/detection/data/eigenfaces_default.npz).")
 @click.option("--candide", "n_candide", type=click.IntRange(min=0), default=1200, show_default=True,
               help="Rendered Candide-3 training faces.")
 @click.option("--identities", "n_identities", type=click.IntRange(min=1), default=1200, show_default=True,
@@ -306,7 +306,7 @@ def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, fr
               help="Laplacian (edge) eigenfaces kept; 0 for none.")
 @click.option("--no-verifier", is_flag=True,
               help="Leave out the score's second stage (a small network re-scoring the windows the linear score "
-                   "passes; see tracking/face/verifier.py).")
+                   "passes; see tracking/face/detection/verifier.py).")
 @click.option("--first-stage/--no-first-stage", "first_stage", default=True, show_default=True,
               help="Also train the model's first-stage cascade (an MB-LBP cascade distilled from the model, which "
                    "detection scans with first), written beside the model as <name>_first_stage.xml (about 20 "
@@ -332,14 +332,14 @@ def train_eigenfaces(output, n_candide, n_identities, n_takes, n_dark_takes, n_c
     """
     from markerless.faces_training import train_default_model
     from markerless.first_stage_training import train_first_stage
-    from tracking.face.cascade import first_stage_path
-    from tracking.face.eigenfaces import DEFAULT_MODEL_PATH, EigenfaceModel
+    from tracking.face.detection.cascadefile import first_stage_path
+    from tracking.face.detection.modelfile import DEFAULT_MODEL_PATH, load_model
 
     model_path = DEFAULT_MODEL_PATH if output is None else output
     say = (lambda m: None) if as_json else (lambda m: click.echo(m, err=True))
     if first_stage_only:
         say(f"training the first stage of {model_path} (about 20 minutes) ...")
-        fs = train_first_stage(first_stage_path(model_path), EigenfaceModel.load(model_path), seed=seed, progress=say)
+        fs = train_first_stage(first_stage_path(model_path), load_model(model_path), seed=seed, progress=say)
         if as_json:
             click.echo(json.dumps(fs, indent=1))
         else:
@@ -353,7 +353,7 @@ def train_eigenfaces(output, n_candide, n_identities, n_takes, n_dark_takes, n_c
                                   verifier=not no_verifier)
     if first_stage:
         say("training the first-stage cascade (about 20 minutes) ...")
-        summary["first_stage"] = train_first_stage(first_stage_path(summary["path"]), EigenfaceModel.load(summary["path"]),
+        summary["first_stage"] = train_first_stage(first_stage_path(summary["path"]), load_model(summary["path"]),
                                                    seed=seed, progress=say)
     if as_json:
         click.echo(json.dumps(summary, indent=1))

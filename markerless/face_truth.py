@@ -18,7 +18,7 @@ import numpy as np
 from calibration.camera import Camera
 from capture.errors import InputError
 from tracking.body.quaternion import quat_to_matrix
-from tracking.face.train import box_from_landmarks
+from tracking.face.detection.crops import box_from_landmarks
 
 __all__ = ["MOUTH", "PUPIL_LEFT", "PUPIL_RIGHT", "face_landmarks", "take_face_frames", "track_landmarks", "truth_face_boxes"]
 
@@ -80,7 +80,7 @@ def track_landmarks(cameras, face_track) -> dict[str, np.ndarray]:
 def truth_face_boxes(take_folder: str | os.PathLike) -> dict[str, np.ndarray]:
     """The true face box of every frame in every camera of a synthetic take with a face.
 
-    The box the detector should find (:func:`tracking.face.train.box_from_landmarks` of the
+    The box the detector should find (:func:`tracking.face.detection.crops.box_from_landmarks` of the
     projected eye and mouth landmarks), from ``TAKE/truth/face.json`` and ``TAKE/truth/rig.json``.
 
     Parameters

@@ -1,7 +1,7 @@
 """Rendered Candide-3 faces for the eigenface model: training crops, detection scenes, identities.
 
 ``tracking.face`` fits and calibrates eigenface models from arrays
-(:mod:`tracking.face.train`); this application-side module renders the Candide faces those arrays
+(:mod:`tracking.face.detection.train`); this application-side module renders the Candide faces those arrays
 come from, with :mod:`markerless.synthetic.face` and :mod:`markerless.synthetic.raster`:
 
 - :func:`render_face` renders one textured head (an identity, a pose, an expression, a light)
@@ -9,13 +9,13 @@ come from, with :mod:`markerless.synthetic.face` and :mod:`markerless.synthetic.
   (image-left eye, image-right eye, mouth centre, projected from the Candide vertices:
   :func:`markerless.face_truth.face_landmarks`, where the takes' truth boxes come from too);
 - :func:`render_training_crops` turns many such renders into 25 x 25 crops aligned like the
-  ``lfw_subset`` faces (:func:`tracking.face.train.crop_face`);
+  ``lfw_subset`` faces (:func:`tracking.face.detection.crops.crop_face`);
 - :func:`render_scene` makes a detection test frame: a head at a random place, size, pose and
   lighting over a cluttered background, with the true face box;
 - :func:`clutter_background` makes face-free cluttered backgrounds (calibration negatives and
   scene backgrounds, drawn from disjoint seeds);
 - :func:`train_default_model` is what ``markerless train-eigenfaces`` runs: render the Candide
-  crops and backgrounds and call :func:`tracking.face.train.train_default`. Its people are spread
+  crops and backgrounds and call :func:`tracking.face.detection.train.train_default`. Its people are spread
   evenly over skin tones (:func:`balanced_identities`), the backgrounds behind them and in the
   weight-learning and threshold frames are relit brighter and darker (:func:`relight_background`),
   and both frame sets include face-free views of the takes' room (:func:`room_frame`: tiled
@@ -54,7 +54,8 @@ from markerless.synthetic.face import face_mesh
 from markerless.synthetic.raster import render
 from markerless.synthetic.virtual_rig import look_at
 from tracking.body.quaternion import quat_from_euler, quat_to_matrix
-from tracking.face.train import PATCH_SHAPE, box_from_landmarks, crop_box, crop_face, train_default
+from tracking.face.detection.crops import PATCH_SHAPE, box_from_landmarks, crop_box, crop_face
+from tracking.face.detection.train import train_default
 
 __all__ = [
     "head_rotation",
@@ -148,7 +149,7 @@ class RenderedFace:
     ----------
     image : (H, W, 3) uint8 BGR
     landmarks : (3, 2) float64, pixels: image-left eye, image-right eye, mouth centre
-    box : (4,) float64, (x, y, w, h) pixels: the aligned-crop box (:func:`tracking.face.train.box_from_landmarks`)
+    box : (4,) float64, (x, y, w, h) pixels: the aligned-crop box (:func:`tracking.face.detection.crops.box_from_landmarks`)
     identity : int
     yaw_deg, pitch_deg, roll_deg : float
     """
@@ -331,8 +332,8 @@ def render_training_set(n: int, seed: int = 0, *, near_misses_per_face: int = 2,
     the face box), which the detector must score lower than the window on the face.
 
     A face crop is the axis-aligned detection window on the true box
-    (:func:`tracking.face.train.crop_box` of :func:`~tracking.face.train.box_from_landmarks`): the
-    head's roll stays in it, as it does in the windows :func:`tracking.face.detect.detect` scores.
+    (:func:`tracking.face.detection.crops.crop_box` of :func:`~tracking.face.detection.crops.box_from_landmarks`): the
+    head's roll stays in it, as it does in the windows :func:`tracking.face.detection.detect.detect` scores.
 
     Parameters
     ----------
@@ -650,20 +651,20 @@ def train_default_model(
     **train_kwargs,
 ) -> dict:
     """Rebuild the default eigenface model (what ``markerless train-eigenfaces`` runs):
-    :func:`default_training_data` with these settings, then :func:`tracking.face.train.train_default`.
+    :func:`default_training_data` with these settings, then :func:`tracking.face.detection.train.train_default`.
 
     Parameters
     ----------
     output_path : path, optional
-        Default: the shipped ``tracking/face/data/eigenfaces_default.npz``.
+        Default: the shipped ``tracking/face/detection/data/eigenfaces_default.npz``.
     n_candide, n_identities, n_backgrounds, n_scenes, max_yaw_deg, max_pitch_deg, background_gain, n_rooms, n_takes, n_calibration_takes, n_dark_takes, seed
         See :func:`default_training_data`.
     **train_kwargs
-        Passed to :func:`tracking.face.train.train_default`.
+        Passed to :func:`tracking.face.detection.train.train_default`.
 
     Returns
     -------
-    summary : dict (see :func:`tracking.face.train.train_default`)
+    summary : dict (see :func:`tracking.face.detection.train.train_default`)
     """
     data = default_training_data(n_candide=n_candide, n_identities=n_identities, n_backgrounds=n_backgrounds,
                                  n_scenes=n_scenes, max_yaw_deg=max_yaw_deg, max_pitch_deg=max_pitch_deg,
@@ -722,7 +723,7 @@ def default_training_data(
 
     Returns
     -------
-    data : dict with the keyword arguments of :func:`tracking.face.train.train_default`
+    data : dict with the keyword arguments of :func:`tracking.face.detection.train.train_default`
         ``extra_faces``, ``negative_crops``, ``mining_images``, ``calibration_images``,
         ``extra_faces_source``
     """

@@ -1,6 +1,6 @@
 """Training data and training of the eigenface model's first-stage cascade (application side).
 
-:mod:`tracking.face.first_stage` distils a cascade from an eigenface model on frames whose faces
+:mod:`tracking.face.detection.first_stage` distils a cascade from an eigenface model on frames whose faces
 are known; this module renders those frames and crops (:mod:`markerless.faces_training`,
 :mod:`markerless.face_truth`, training seeds only) and writes the cascade beside the model:
 what ``markerless train-eigenfaces`` runs after the model (``--first-stage-only`` alone).
@@ -14,7 +14,7 @@ import numpy as np
 
 from markerless.face_truth import take_face_frames
 from markerless.faces_training import TAKE_TRAIN_SEED_BASE, render_training_crops, training_frames
-from tracking.face.train import box_from_landmarks
+from tracking.face.detection.crops import box_from_landmarks
 
 __all__ = ["first_stage_training_data", "train_first_stage"]
 
@@ -27,7 +27,7 @@ def first_stage_training_data(*, n_scenes: int = 160, n_backgrounds: int = 16, n
     backgrounds and rooms, 320 x 240 scenes with a head), frames of ``n_takes`` synthetic face
     takes (two each, every camera, the training seeds of :data:`TAKE_TRAIN_SEED_BASE`), and two
     groups of crops: ``lfw_subset`` faces 0-69 with their mirror images and ten copies of each
-    misaligned (1.5 px, 10 %) and rolled by up to 14 degrees (:func:`tracking.face.train.jitter_crops`),
+    misaligned (1.5 px, 10 %) and rolled by up to 14 degrees (:func:`tracking.face.detection.train.jitter_crops`),
     the only real faces; and ``n_candide`` rendered Candide crops with one such copy each. No
     evaluation image or test seed is among them.
 
@@ -36,7 +36,7 @@ def first_stage_training_data(*, n_scenes: int = 160, n_backgrounds: int = 16, n
     frames : list of images and (image, face_boxes (F, 4)) pairs
     crops : list of (N_i, 25, 25) float64 grey crop groups (real, rendered)
     """
-    from tracking.face.train import jitter_crops, lfw_training_faces
+    from tracking.face.detection.training_data import jitter_crops, lfw_training_faces
 
     frames = training_frames("mining", seed, n_backgrounds=n_backgrounds, n_scenes=n_scenes, n_rooms=n_rooms)
     base = TAKE_TRAIN_SEED_BASE + 2000 * int(seed)
@@ -57,9 +57,9 @@ def train_first_stage(output_path: str | os.PathLike | None = None, model=None, 
     Parameters
     ----------
     output_path : path, optional
-        Default: the shipped ``tracking/face/data/eigenfaces_default_first_stage.xml``.
+        Default: the shipped ``tracking/face/detection/data/eigenfaces_default_first_stage.xml``.
     model : EigenfaceModel, optional
-        Default :func:`tracking.face.eigenfaces.load_default`.
+        Default :func:`tracking.face.detection.modelfile.load_default`.
     seed : int
     progress : function (str) -> None, optional
     **data_kwargs
@@ -67,11 +67,11 @@ def train_first_stage(output_path: str | os.PathLike | None = None, model=None, 
 
     Returns
     -------
-    summary : dict: ``path`` and the training notes (:func:`tracking.face.first_stage.fit_first_stage`)
+    summary : dict: ``path`` and the training notes (:func:`tracking.face.detection.first_stage.fit_first_stage`)
     """
-    from tracking.face.cascade import DEFAULT_FIRST_STAGE_PATH, save_cascade
-    from tracking.face.eigenfaces import load_default
-    from tracking.face.first_stage import fit_first_stage
+    from tracking.face.detection.cascadefile import DEFAULT_FIRST_STAGE_PATH, save_cascade
+    from tracking.face.detection.first_stage import fit_first_stage
+    from tracking.face.detection.modelfile import load_default
 
     model = load_default() if model is None else model
     if progress is not None:

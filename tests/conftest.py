@@ -71,7 +71,7 @@ def fade_face():
     import cv2
     import numpy as np
 
-    from tracking.face.train import lfw_training_faces
+    from tracking.face.detection.training_data import lfw_training_faces
 
     rng = np.random.default_rng(7)
     bg = cv2.GaussianBlur(rng.random((150, 200)).astype(np.float32), (0, 0), 3) * 0.3 + 0.35
@@ -88,3 +88,25 @@ def fade_face():
         return frames
 
     return fade
+
+
+@pytest.fixture(scope="session")
+def write_wmv():
+    """``write_wmv(path, frames, fps=10) -> path``: a Windows Media video (WMV2 in an ASF container,
+    as PyAV's FFmpeg encodes it) of (H, W, 3) uint8 BGR frames, H and W even. For the tests that
+    videos are recognised by their content, whatever container FFmpeg decodes."""
+    import av
+
+    def write(path, frames, fps=10):
+        h, w = frames[0].shape[:2]
+        with av.open(str(path), mode="w", format="asf") as out:
+            s = out.add_stream("wmv2", rate=int(fps))
+            s.width, s.height, s.pix_fmt = w, h, "yuv420p"
+            for f in frames:
+                for p in s.encode(av.VideoFrame.from_ndarray(f, format="bgr24")):
+                    out.mux(p)
+            for p in s.encode():
+                out.mux(p)
+        return path
+
+    return write

@@ -225,3 +225,26 @@ def test_check_take_json_written_by_lead_helpers(tmp_path, synth):
     synth.write_take(root, {"a": 10})
     write_json(root / "take.json", {"format": "markerless.take", "version": 1, "fps": 30, "cameras": ["a", "b"]})
     assert [(p.camera, p.kind) for p in check_take(root)] == [("b", "missing")]
+
+
+def test_videos_are_found_by_content_whatever_their_extension(tmp_path, write_wmv):
+    """A take folder of .wmv files (any container FFmpeg decodes) is a take; a still image or a
+    note beside them is not a camera; Take.from_videos refuses a still image, naming it."""
+    import cv2
+    import numpy as np
+
+    frames = [np.full((32, 48, 3), 40 * i, np.uint8) for i in range(4)]
+    root = tmp_path / "T"
+    (root / "videos").mkdir(parents=True)
+    write_wmv(root / "videos" / "left.wmv", frames)
+    write_wmv(root / "videos" / "right.WMV", frames)
+    cv2.imwrite(str(root / "videos" / "thumb.png"), frames[1])
+    (root / "videos" / "notes.txt").write_text("lens caps off")
+    t = Take.open(root)
+    assert t.cameras == ("left", "right") and t.fps == 10.0
+    assert t.videos["left"].name == "left.wmv"
+    assert Take.from_videos([root / "videos" / "left.wmv"]).cameras == ("left",)
+    with pytest.raises(FileFormatError, match="thumb.png.*still image"):
+        Take.from_videos([root / "videos" / "left.wmv", root / "videos" / "thumb.png"])
+    with pytest.raises(FileFormatError, match="notes.txt.*neither a video"):
+        Take.from_videos([root / "videos" / "notes.txt"])

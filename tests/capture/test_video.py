@@ -310,3 +310,39 @@ def test_writer_audio_track(tmp_path, synth):
         with VideoWriter(tmp_path / "b.mp4", 30, (320, 240)) as w:
             w.write(synth.index_frame(0))
             w.write_audio(np.zeros(10))
+
+
+# ----------------------------------------------------------------------------- what a file is
+
+
+def test_media_kind_probes_the_content_not_the_name(tmp_path, write_wmv):
+    import cv2
+
+    from capture.errors import FileFormatError
+    from capture.video import is_video, media_kind
+
+    yy, xx = np.mgrid[0:48, 0:64]
+    frames = [np.stack([(xx * 4 + 20 * k) % 256, yy * 5, np.full_like(xx, 60 * k)], axis=2).astype(np.uint8)
+              for k in range(5)]
+    wmv = write_wmv(tmp_path / "cam.wmv", frames)
+    assert media_kind(wmv) == "video" and is_video(wmv)
+    with VideoReader(wmv) as r:  # read like any other video
+        got = list(r)
+    assert len(got) == 5 and got[0].shape == (48, 64, 3)
+    assert np.abs(got[2].astype(float) - frames[2]).mean() < 8  # lossy, but this frame
+    renamed = tmp_path / "cam.dat"
+    renamed.write_bytes(wmv.read_bytes())
+    assert media_kind(renamed) == "video"
+    for name in ("still.png", "still.jpg", "still.mp4"):  # a still image, whatever its name
+        cv2.imwrite(str(tmp_path / "x.png" if name.endswith("mp4") else tmp_path / name), frames[0])
+        if name.endswith("mp4"):
+            (tmp_path / name).write_bytes((tmp_path / "x.png").read_bytes())
+        assert media_kind(tmp_path / name) == "image", name
+        assert not is_video(tmp_path / name)
+    junk = tmp_path / "junk.avi"
+    junk.write_bytes(b"this is not a video" * 100)
+    with pytest.raises(FileFormatError, match="junk.avi.*neither a video"):
+        media_kind(junk)
+    with pytest.raises(FileFormatError, match="absent.mp4.*no such file"):
+        media_kind(tmp_path / "absent.mp4")
+    assert not is_video(junk) and not is_video(tmp_path / "absent.mp4") and not is_video(tmp_path)

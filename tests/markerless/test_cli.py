@@ -112,9 +112,9 @@ def test_detect_faces_follows_faces_in_video_unless_no_track(tmp_path, fade_face
     from click.testing import CliRunner
 
     from capture.video import VideoReader, VideoWriter
-    from tracking.face.detect import DEFAULT_ANGLES, box_iou, candidates
-    from tracking.face.eigenfaces import load_default
-    from tracking.face.follow import TRACK_MARGIN
+    from tracking.face.detection.detect import DEFAULT_ANGLES, box_iou, candidates
+    from tracking.face.detection.follow import TRACK_MARGIN
+    from tracking.face.detection.modelfile import load_default
 
     video = tmp_path / "fade.mp4"
     with VideoWriter(video, 10, (200, 150)) as vw:
@@ -197,7 +197,7 @@ def test_train_eigenfaces_passes_its_options_to_the_training(monkeypatch, tmp_pa
     # --first-stage-only trains the cascade of the model already there, written beside it
     import shutil
 
-    from tracking.face.eigenfaces import DEFAULT_MODEL_PATH
+    from tracking.face.detection.modelfile import DEFAULT_MODEL_PATH
 
     shutil.copy(DEFAULT_MODEL_PATH, out)
     res = CliRunner().invoke(cli, ["train-eigenfaces", "-o", out, "--first-stage-only"])

@@ -18,15 +18,15 @@ from capture.frames import iter_frames
 from capture.take import Take
 from markerless.face_truth import truth_face_boxes
 from markerless.synthetic.presets import SynthOptions, synthesize
-from tracking.face.detect import detect, match_detections
-from tracking.face.eigenfaces import load_default
-from tracking.face.follow import follow_faces
+from tracking.face.detection.detect import detect, match_detections
+from tracking.face.detection.follow import follow_faces
+from tracking.face.detection.modelfile import load_default
 
 
 def _evaluate(folder):
     """Per camera frame of a take, each detector's (found, false positives, centre error / face
     width or NaN): ``detect`` (every frame on its own, :func:`detect` with its defaults) and
-    ``follow`` (each camera's frames in order, :func:`~tracking.face.follow.follow_faces` with
+    ``follow`` (each camera's frames in order, :func:`~tracking.face.detection.follow.follow_faces` with
     its defaults), as ``markerless detect faces`` runs them on images and on videos.
     """
     model = load_default()
@@ -78,13 +78,13 @@ def test_detector_on_short_face_takes(short_takes):
     n, found, fps, worst = tot["detect"]
     assert n == 90  # 30 mono frames + 2 x 30 stereo frames
     # the issue's bar is the slow test below; here its false-positive limit, 0.05 per frame (the
-    # shipped model, sessions 13 and 14: 81 of 90 found, no false positive; its threshold is set
+    # shipped model, 2026-12-21, dee040a and ed89c6b: 81 of 90 found, no false positive; its threshold is set
     # for faces followed in video, 1.75 over the calibrated one: 88 of 90 and 2 at that one)
     assert found / n >= 0.88, (found, n)
     assert fps / n <= 0.05, (fps, n)
     assert worst <= 0.10
     # followed from frame to frame: no face lost that the frames on their own find, no more false
-    # positives than the limit (sessions 13 and 14: 90 of 90, none)
+    # positives than the limit (2026-12-21, dee040a and ed89c6b: 90 of 90, none)
     n, found_f, fps_f, worst_f = tot["follow"]
     assert found_f >= found and found_f / n >= 0.98, (found_f, found, n)
     assert fps_f / n <= 0.05, (fps_f, n)
@@ -105,7 +105,7 @@ def bar_takes(tmp_path_factory):
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="issue 5 not met by every frame on its own: recall 298/360 = 0.828 on these "
                    "takes (201 0.99, 202 0.97, and 0.68 on the dark-skinned, blond face-stereo head of seed 203, lit "
-                   "from the side and turned away in its second half), no false positive in 360 frames (session 14, "
+                   "from the side and turned away in its second half), no false positive in 360 frames (2026-12-21, ed89c6b, "
                    "the stride-2 scan; every window: 300/360, 1). The shipped threshold is set for faces followed in "
                    "video (the test below)")
 def test_detector_meets_the_issue_bar_on_full_face_takes(bar_takes):
@@ -121,8 +121,8 @@ def test_detector_meets_the_issue_bar_on_full_face_takes(bar_takes):
 @pytest.mark.slow
 def test_followed_detections_meet_the_issue_bar_on_full_face_takes(bar_takes):
     """The issue's bar for the video detector (`markerless detect faces VIDEO`): each camera's
-    faces followed from frame to frame (sessions 13 and 14: 359 of 360 found, 1 false positive;
-    the follower's settings were chosen on other takes, see tracking.face.follow.TRACK_MARGIN)."""
+    faces followed from frame to frame (2026-12-21, dee040a and ed89c6b: 359 of 360 found, 1 false positive;
+    the follower's settings were chosen on other takes, see tracking.face.detection.follow.TRACK_MARGIN)."""
     n, found, fps, worst = bar_takes["follow"]
     assert n == 360
     assert found / n >= 0.98, (found, n)

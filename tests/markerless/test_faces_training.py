@@ -1,7 +1,7 @@
 """Rendered Candide faces and the eigenface model: alignment, detection in frames, identification.
 
 These live on the application side because they render with markerless.synthetic; the model is
-the shipped default (tracking/face/data/eigenfaces_default.npz, built by
+the shipped default (tracking/face/detection/data/eigenfaces_default.npz, built by
 markerless.faces_training.train_default_model). Scene seeds are below 100_000, so none of these
 frames, heads or backgrounds was used to train or calibrate the model.
 """
@@ -26,10 +26,10 @@ from markerless.faces_training import (
     render_training_crops,
     train_default_model,
 )
-from tracking.face.detect import detect, match_detections
-from tracking.face.eigenfaces import EigenfaceModel, load_default
-from tracking.face.identify import FaceGallery
-from tracking.face.train import CROP_LANDMARKS, crop_face
+from tracking.face.detection.crops import CROP_LANDMARKS, crop_face
+from tracking.face.detection.detect import detect, match_detections
+from tracking.face.detection.identify import FaceGallery
+from tracking.face.detection.modelfile import load_default, load_model
 
 
 def test_rendered_landmarks_align_crops_like_lfw():
@@ -165,7 +165,7 @@ def test_train_default_model_small(tmp_path):
     summary = train_default_model(tmp_path / "m.npz", n_candide=40, n_identities=8, n_backgrounds=2, n_scenes=4,
                                   n_rooms=1, n_takes=2, n_calibration_takes=1, n_dark_takes=1, n_components=6,
                                   n_laplacian_components=4, prefilter_components=4, prefilter_cross_components=2)
-    m = EigenfaceModel.load(tmp_path / "m.npz")
+    m = load_model(tmp_path / "m.npz")
     # a mono and a stereo take, two frames each, and a mono take with a dark-skinned head
     assert summary["n_extra_faces"] == 40 + 2 * 3 + 2
     assert "2 heads of 1 takes with dark-skinned heads" in m.info["training_data"]["extra_faces_source"]
@@ -184,7 +184,7 @@ def test_take_face_frames_are_the_takes_renders(tmp_path):
     from markerless.face_truth import take_face_frames, truth_face_boxes
     from markerless.faces_training import TAKE_TRAIN_SEED_BASE
     from markerless.synthetic.presets import SynthOptions, scene_plan, synthesize
-    from tracking.face.train import box_from_landmarks
+    from tracking.face.detection.crops import box_from_landmarks
 
     seed = TAKE_TRAIN_SEED_BASE + 1
     frames = take_face_frames([seed - 1, seed], 1, seconds=0.2)

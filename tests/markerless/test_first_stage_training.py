@@ -16,6 +16,6 @@ def test_first_stage_training_data_small():
     assert real.shape == (70 * 2 * 11, 25, 25)  # lfw_subset 0-69, mirrored, plus ten jittered copies each
     assert rendered.shape == (6, 25, 25) and np.all(np.isfinite(rendered))
     # the real group's first 70 are lfw_subset faces 0-69 as they are (never 70-99, the evaluation split)
-    from tracking.face.train import lfw_training_faces
+    from tracking.face.detection.training_data import lfw_training_faces
 
     np.testing.assert_array_equal(real[:70], lfw_training_faces())

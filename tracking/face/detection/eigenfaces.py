@@ -21,7 +21,7 @@ For each space a crop has coordinates ``y = basis @ (v - mean)``, a distance *in
 the mean variance left outside the space.
 
 :meth:`EigenfaceModel.score` is that log-likelihood until the model is given **feature weights**
-(:class:`FeatureWeights`, fitted by :func:`tracking.face.train.fit_weights` on faces against
+(:class:`FeatureWeights`, fitted by :func:`tracking.face.detection.train.fit_weights` on faces against
 face-free windows): then the score is a learned linear combination of the same DIFS and DFFS terms
 per component -- ``y_i / sqrt(lambda_i)``, its square, ``log(DFFS^2 / rho)`` and its square, for
 both spaces, and the Laplacian energy ``log(||lap(x_n)||^2 / D_L)`` and its square -- each clipped to
@@ -29,7 +29,7 @@ the range seen on training faces. The ML score is the special case with weights
 ``-1 / D`` on the squared intensity terms and ``-exp(.) / D`` on the residual; the learned weights
 keep its form and only re-balance it (they learn, for instance, that a window that is *too smooth*
 -- a small residual and little Laplacian energy -- is not a face, which the ML score gets backwards).
-A model may add a **verifier** (:mod:`tracking.face.verifier`): a small network on the same
+A model may add a **verifier** (:mod:`tracking.face.detection.verifier`): a small network on the same
 features that re-scores the windows whose linear score reaches its gate (a face space holds more
 than one kind of face, and one quadratic region cannot take them all without the face-free windows
 between them). Higher is more face-like. Crops whose detrended RMS is below ``min_std`` score
@@ -38,9 +38,9 @@ between them). Higher is more face-like. Crops whose detrended RMS is below ``mi
 Because normalisation is a projection and a scale, and the Laplacian is linear, every feature of
 *every* window of an image follows from correlations of the image (and of its Laplacian) with fixed
 kernels -- the eigenfaces, the mean faces, two ramps -- and three box sums:
-:func:`tracking.face.windows.score_map` computes them all at once (FFTs, or direct convolutions on a
+:func:`tracking.face.detection.windows.score_map` computes them all at once (FFTs, or direct convolutions on a
 coarse grid), no loop over windows, and agrees with :meth:`EigenfaceModel.score` on every window;
-:func:`tracking.face.detect.detect` scans a pyramid of such maps. The learned score may also use
+:func:`tracking.face.detection.detect.detect` scans a pyramid of such maps. The learned score may also use
 products of the leading whitened coordinates (:attr:`EigenfaceModel.cross_components`), which
 follow from the same maps.
 
@@ -55,50 +55,19 @@ to each pyramid level and every window still follows from correlations.
 
 from __future__ import annotations
 
-import functools
 import math
-import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from capture.errors import FileFormatError, InputError, ShapeError
-from tracking.face.pixels import (
-    _as_log_offset,
-    _as_mask,
-    _laplacian_mask,
-    _nuisance,
-    as_crops,
-    as_grey,
-    laplacian,
-    normalise,
-    tone,
-)
-from tracking.face.pixels import DETRENDS as _DETRENDS
-from tracking.face.facespace import FaceSpace, FeatureWeights
+from capture.errors import InputError, ShapeError
+from tracking.face.detection.facespace import FaceSpace, FeatureWeights
+from tracking.face.detection.pixels import DETRENDS, _as_log_offset, _as_mask, _laplacian_mask, _nuisance, as_crops, laplacian, normalise, tone
+from tracking.face.detection.verifier import Verifier
 
-__all__ = [
-    "MODEL_FORMAT",
-    "MODEL_VERSION",
-    "DEFAULT_MODEL_PATH",
-    "EigenfaceModel",
-    "FaceSpace",
-    "FeatureWeights",
-    "as_grey",
-    "laplacian",
-    "as_crops",
-    "normalise",
-    "tone",
-    "load_default",
-]
-
-MODEL_FORMAT = "markerless.eigenfaces"
-MODEL_VERSION = 1
-#: The shipped default model (see :mod:`tracking.face.train`).
-DEFAULT_MODEL_PATH = Path(__file__).resolve().parent / "data" / "eigenfaces_default.npz"
+__all__ = ["EigenfaceModel"]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -137,10 +106,10 @@ class EigenfaceModel:
         The learned score also sees the products ``z_i z_j`` (i < j) of the first this many
         whitened coordinates of each face space: a full quadratic there instead of a diagonal one,
         so it can model how face-free windows are spread inside the face space (0: none).
-    verifier : tracking.face.verifier.Verifier or None
+    verifier : tracking.face.detection.verifier.Verifier or None
         A second stage of the learned score (needs :attr:`weights`): windows whose linear score
         reaches the verifier's gate are re-scored by a small network on the same features (see
-        :mod:`tracking.face.verifier`). :meth:`score` and detection both use it.
+        :mod:`tracking.face.detection.verifier`). :meth:`score` and detection both use it.
     log_offset : float or None
         None: the model works on grey values. A number ``c > 0``: on ``log(max(g, 0) + c)``
         (:func:`tone`), applied to crops and to every pyramid level before normalisation (then
@@ -149,7 +118,7 @@ class EigenfaceModel:
         A cheap first stage for detection (a cascade): a small model on windows of half the size
         (``(h // 2, w // 2)``, the window's top-left ``2 h' x 2 w'`` pixels averaged over 2 x 2
         blocks) with its own weights and a threshold set to pass nearly every face this model
-        finds. :func:`tracking.face.detect.detect` scans each pyramid level at half resolution
+        finds. :func:`tracking.face.detection.detect.detect` scans each pyramid level at half resolution
         with it and scores only its local maxima with this model. :meth:`score` ignores it.
     """
 
@@ -165,7 +134,7 @@ class EigenfaceModel:
     cross_components: int = 0
     prefilter: "EigenfaceModel | None" = None
     log_offset: float | None = None
-    verifier: Any = None
+    verifier: Verifier | None = None
 
     def __post_init__(self):
         h, w = (int(v) for v in self.patch_shape)
@@ -175,8 +144,8 @@ class EigenfaceModel:
             raise ShapeError(f"intensity: expected vectors of {h * w} = {h} x {w}, got {self.intensity.mean.shape}")
         if self.laplacian is not None and self.laplacian.mean.shape != ((h - 2) * (w - 2),):
             raise ShapeError(f"laplacian: expected vectors of {(h - 2) * (w - 2)}, got {self.laplacian.mean.shape}")
-        if self.detrend not in _DETRENDS:
-            raise InputError(f"detrend: expected one of {_DETRENDS}, got {self.detrend!r}")
+        if self.detrend not in DETRENDS:
+            raise InputError(f"detrend: expected one of {DETRENDS}, got {self.detrend!r}")
         if not (np.isfinite(self.min_std) and self.min_std >= 0):
             raise InputError(f"min_std: expected a finite number >= 0, got {self.min_std}")
         object.__setattr__(self, "patch_shape", (h, w))
@@ -188,10 +157,8 @@ class EigenfaceModel:
         object.__setattr__(self, "min_std", float(self.min_std))
         object.__setattr__(self, "log_offset", _as_log_offset(self.log_offset))
         if self.verifier is not None:
-            from tracking.face.verifier import Verifier
-
             if not isinstance(self.verifier, Verifier) or self.weights is None:
-                raise InputError("verifier: expected a tracking.face.verifier.Verifier, on a model with learned weights")
+                raise InputError("verifier: expected a tracking.face.detection.verifier.Verifier, on a model with learned weights")
         nc = int(self.cross_components)
         if nc < 0 or nc > self.intensity.n_components:
             raise InputError(f"cross_components: expected 0..{self.intensity.n_components}, got {self.cross_components}")
@@ -521,7 +488,7 @@ class EigenfaceModel:
 
     def _score_stats(self, y, r, yl, rl, e, *, chunk: int = 8192) -> np.ndarray:
         """The learned score from window statistics (:meth:`_stats`, or a frame's from
-        :func:`tracking.face.windows.window_stats`; any common trailing shape).
+        :func:`tracking.face.detection.windows.window_stats`; any common trailing shape).
 
         The same score as :meth:`_combine` of the :meth:`_features` then the verifier's
         ``rescore`` (to float32 rounding, about 1e-5 score units), computed ``chunk`` windows at
@@ -639,33 +606,6 @@ class EigenfaceModel:
         x = self._normalised(p)
         return self._finish(self._score_stats(*self._stats(x)), p)
 
-    # ------------------------------------------------------------------ files
-
-    def save(self, path: str | os.PathLike) -> Path:
-        """Write the model as ``.npz`` (format ``markerless.eigenfaces`` v1), atomically
-        (:func:`tracking.face.modelfile.save_model`).
-
-        Returns
-        -------
-        Path
-        """
-        from tracking.face.modelfile import save_model
-
-        return save_model(self, path)
-
-    @classmethod
-    def load(cls, path: str | os.PathLike) -> "EigenfaceModel":
-        """Read a model written by :meth:`save` (:func:`tracking.face.modelfile.load_model`).
-
-        Raises
-        ------
-        FileFormatError
-            Missing file, not an ``.npz`` of this format, another version, or a missing field.
-        """
-        from tracking.face.modelfile import load_model
-
-        return load_model(path)
-
 
 def _iter_cross(z, c: int):
     """Products z[i] * z[j] for i < j < c (row order), one at a time."""
@@ -673,25 +613,3 @@ def _iter_cross(z, c: int):
     for i in range(c):
         for j in range(i + 1, c):
             yield z[i] * z[j]
-
-
-@functools.lru_cache(maxsize=2)
-def _load_default_cached(path: str, mtime: float) -> EigenfaceModel:
-    return EigenfaceModel.load(path)
-
-
-def load_default() -> EigenfaceModel:
-    """The shipped default model (``tracking/face/data/eigenfaces_default.npz``).
-
-    Trained on scikit-image's ``data.lfw_subset()`` faces 0-69 plus rendered Candide-3 faces, with
-    feature weights fitted against face-free windows and a detection threshold calibrated on other
-    face-free images (see :mod:`tracking.face.train`).
-
-    Raises
-    ------
-    FileFormatError
-        The file is missing or of another version (rebuild with ``markerless train-eigenfaces``).
-    """
-    if not DEFAULT_MODEL_PATH.is_file():
-        raise FileFormatError(DEFAULT_MODEL_PATH, "the default eigenface model is missing; build it with `markerless train-eigenfaces`")
-    return _load_default_cached(str(DEFAULT_MODEL_PATH), DEFAULT_MODEL_PATH.stat().st_mtime)

@@ -1,4 +1,4 @@
-"""The verifier: a second stage of the eigenface score (tracking.face.verifier)."""
+"""The verifier: a second stage of the eigenface score (tracking.face.detection.verifier)."""
 
 from __future__ import annotations
 
@@ -6,10 +6,14 @@ import numpy as np
 import pytest
 
 from capture.errors import InputError, ShapeError
-from tracking.face.detect import score_map
-from tracking.face.eigenfaces import EigenfaceModel
-from tracking.face.train import face_mask, fit_weights, lfw_training_faces, negative_images
-from tracking.face.verifier import Verifier, _train_mlp, fit_verifier, standardised
+from tracking.face.detection.crops import face_mask
+from tracking.face.detection.eigenfaces import EigenfaceModel
+from tracking.face.detection.modelfile import load_model, save_model
+from tracking.face.detection.train import fit_weights
+from tracking.face.detection.training_data import lfw_training_faces, negative_images
+from tracking.face.detection.verifier import Verifier
+from tracking.face.detection.verifier_training import _train_mlp, fit_verifier, standardised
+from tracking.face.detection.windows import score_map
 
 
 @pytest.fixture(scope="module")
@@ -141,7 +145,7 @@ def test_fit_verifier_gate_and_notes(verified):
 
 def test_save_load_round_trip_with_a_verifier(verified, tmp_path):
     _, mv, _ = verified
-    m2 = EigenfaceModel.load(mv.with_threshold(1.0).save(tmp_path / "v.npz"))
+    m2 = load_model(save_model(mv.with_threshold(1.0), tmp_path / "v.npz"))
     faces = lfw_training_faces()
     assert m2.verifier is not None and m2.verifier.gate == mv.verifier.gate
     assert np.array_equal(m2.score(faces), mv.score(faces))

@@ -1,6 +1,6 @@
 """Face candidates by a cascade first stage, verified by the eigenface model.
 
-:func:`staged_candidates` runs an MB-LBP cascade (:mod:`tracking.face.cascade`) over the upright
+:func:`staged_candidates` runs an MB-LBP cascade (:mod:`tracking.face.detection.cascade`) over the upright
 image in one call of OpenCV's ``detectMultiScale`` (its pyramid on the image shrunk so that its
 window is the smallest face searched, at ``scale_step ** LEVEL_STRIDE``, so that its levels are
 every :data:`LEVEL_STRIDE`-th of ours), then, for each roll searched, scores with the eigenface
@@ -8,7 +8,7 @@ model only the windows within :data:`VERIFY_RADIUS` pixels of a hit on the hit's
 levels next to it. The hits of a level
 whose squares touch form one group (found once, upright), and each group is one small region
 per roll: its level pixels are made from the image rotated by the roll exactly as
-:func:`tracking.face.pyramid.pyramid_levels` makes the whole rotated level (area averaging,
+:func:`tracking.face.detection.pyramid.pyramid_levels` makes the whole rotated level (area averaging,
 :func:`_area_means`), so a window's score is the one the every-window scan gives it (tested:
 with a cascade that passes every window the candidates are the every-window scan's). All the
 regions are made, scored and searched for local maxima together (stacked one under the other,
@@ -18,7 +18,7 @@ followed beyond it where that window lies on its edge, and onto the levels above
 no region holds the same place (:data:`CLIMB_MARGIN`, :data:`CLIMB_STEPS`, :func:`_climbing`).
 
 The cascade is trained to be roll-tolerant (its positives are the windows the model accepts at
-every roll it searches, seen upright; :mod:`tracking.face.first_stage`), so one scan serves all
+every roll it searches, seen upright; :mod:`tracking.face.detection.first_stage`), so one scan serves all
 rolls.
 """
 
@@ -32,12 +32,13 @@ import cv2
 import numpy as np
 
 from capture.errors import FileFormatError, InputError
-from tracking.face.cascade import LBPCascade, base_image, hit_positions, load_default_first_stage
-from tracking.face.pyramid import _local_maxima, boxes_moved, pyramid_scales
-from tracking.face.eigenfaces import EigenfaceModel
-from tracking.face.modelfile import fingerprint
-from tracking.face.pixels import laplacian, tone
-from tracking.face.windows import _scores_of_windows
+from tracking.face.detection.cascade import LBPCascade, base_image, hit_positions
+from tracking.face.detection.cascadefile import load_default_first_stage
+from tracking.face.detection.eigenfaces import EigenfaceModel
+from tracking.face.detection.modelfile import fingerprint
+from tracking.face.detection.pixels import laplacian, tone
+from tracking.face.detection.pyramid import _local_maxima, boxes_moved, pyramid_scales
+from tracking.face.detection.windows import _scores_of_windows
 
 __all__ = ["staged_candidates", "cascade_hits", "resolve_first_stage", "trained_for", "VERIFY_RADIUS", "CLIMB_MARGIN", "CLIMB_STEPS",
            "LEVEL_STRIDE"]
@@ -53,7 +54,7 @@ VERIFY_RADIUS = 1
 #: the region's edge, and of the same place on the levels above and below where no region holds
 #: it. The cascade's hits can be two pixels from the model's best window (skimage's astronaut: its
 #: face's best window, 1.04 over the threshold, is two level pixels from the nearest hit), or a
-#: level away from it (another draw of the shipped cascade's training, session 16: hits on the
+#: level away from it (another draw of the shipped cascade's training, 2026-12-22: hits on the
 #: astronaut's face at our levels 4 and 6, its best window on level 8). On the bench's frames the
 #: climbing scores 3 windows per frame, against 1,528 in the regions around the hits.
 CLIMB_MARGIN = 4.0
@@ -61,7 +62,7 @@ CLIMB_MARGIN = 4.0
 #: The cascade scans every ``LEVEL_STRIDE``-th level of the pyramid (OpenCV's ``scaleFactor``
 #: ``scale_step ** LEVEL_STRIDE``: its levels are ours, every other one), and each hit stands for
 #: the levels around it too (a face hits several neighbouring levels). On the bench's 640 x 480
-#: frames (session 15, one run): 2 found the same faces as 1 (and skimage's astronaut, the same
+#: frames (2026-12-21, 16ebb93, one run): 2 found the same faces as 1 (and skimage's astronaut, the same
 #: window) in 75 % of its time, 37 / 45 ms per frame against Haar's 45 / 53.
 LEVEL_STRIDE = 2
 CLIMB_STEPS = 2
@@ -71,7 +72,7 @@ _FINGERPRINTS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
 def trained_for(cascade: LBPCascade, model: EigenfaceModel) -> bool:
-    """Whether ``cascade`` was trained on ``model`` (the :func:`~tracking.face.modelfile.fingerprint`
+    """Whether ``cascade`` was trained on ``model`` (the :func:`~tracking.face.detection.modelfile.fingerprint`
     it records; the model's is computed once per model object)."""
     fp = _FINGERPRINTS.get(model)
     if fp is None:
@@ -110,7 +111,7 @@ def cascade_hits(clf: cv2.CascadeClassifier, grey: np.ndarray, window: tuple[int
     ----------
     clf : cv2.CascadeClassifier of an (h, w) ``window`` cascade
     grey : (H, W) float grey values
-    min_size, max_size, scale_step : as :func:`tracking.face.detect.pyramid_scales`
+    min_size, max_size, scale_step : as :func:`tracking.face.detection.detect.pyramid_scales`
 
     Returns
     -------
@@ -322,7 +323,7 @@ def _near_regions(centres: np.ndarray, widths: np.ndarray, centre_tol: float, si
     """(n, 5) int (level, r0, r1, c0, c1): on each level whose window is within a factor
     ``size_tol`` of a box's width, the windows whose box centre may be within ``centre_tol`` of
     that width of the box's centre, one window more each side (so that every window within reach
-    has all its neighbours scored; :func:`tracking.face.detect._near_level` scores them too, one
+    has all its neighbours scored; :func:`tracking.face.detection.detect._near_level` scores them too, one
     level at a time). Window (r, c) has its box centre at (c sx + w sx / 2, r sy + h sy / 2).
     ``centres``: (M, 2) box-convention x, y of the boxes in the scanned (rotated) image;
     ``widths``: (M,); ``spacing``, ``rmax``, ``cmax``: per level, as in :func:`staged_candidates`."""
@@ -360,12 +361,12 @@ def staged_candidates(
     model : EigenfaceModel
     clf : cv2.CascadeClassifier, the first stage (window = the model's ``patch_shape``)
     threshold : float
-    min_size, max_size, scale_step : see :func:`tracking.face.detect.pyramid_scales`
+    min_size, max_size, scale_step : see :func:`tracking.face.detection.detect.pyramid_scales`
     angles : sequence of float, degrees; rolls the model verifies (counter-clockwise)
     near : (boxes, near_threshold, centre_tol, size_tol), optional
         Also every window near one of ``boxes`` ((M, 4) float, x, y, w, h pixels, finite, of
         positive width) at every roll, whatever the cascade: the local maxima at or above
-        ``near_threshold`` as :func:`tracking.face.detect.candidates` takes them (a window found
+        ``near_threshold`` as :func:`tracking.face.detection.detect.candidates` takes them (a window found
         both ways is given twice).
 
     Returns

@@ -1,6 +1,6 @@
 """Training the eigenface detector's first stage: an MB-LBP cascade distilled from the model.
 
-The cascade's job (:mod:`tracking.face.staged`) is to pass, on the upright image, a window within
+The cascade's job (:mod:`tracking.face.detection.staged`) is to pass, on the upright image, a window within
 a pixel of every window the model accepts on a face at any of its rolls, and as few other
 windows as it can. So its training windows come from the model itself, on frames whose faces
 are known (:func:`first_stage_windows`):
@@ -15,7 +15,7 @@ are known (:func:`first_stage_windows`):
   The model's own false positives are among them: the cascade may reject what the model would
   wrongly accept.
 
-:func:`fit_first_stage` then boosts the cascade (:func:`tracking.face.boost.fit_cascade`).
+:func:`fit_first_stage` then boosts the cascade (:func:`tracking.face.detection.boost.fit_cascade`).
 """
 
 from __future__ import annotations
@@ -26,12 +26,12 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from capture.errors import InputError
-from tracking.face.boost import fit_cascade
-from tracking.face.cascade import LBPCascade, base_image, grid, hit_positions, opencv_levels, to_uint8
-from tracking.face.detect import DEFAULT_ANGLES, box_iou, candidates
-from tracking.face.eigenfaces import EigenfaceModel, as_grey
-from tracking.face.modelfile import fingerprint
-from tracking.face.train import _scene
+from tracking.face.detection.boost import fit_cascade
+from tracking.face.detection.cascade import LBPCascade, base_image, grid, hit_positions, opencv_levels, to_uint8
+from tracking.face.detection.detect import DEFAULT_ANGLES, box_iou, candidates
+from tracking.face.detection.eigenfaces import EigenfaceModel
+from tracking.face.detection.modelfile import fingerprint
+from tracking.face.detection.training_data import as_scene
 
 __all__ = ["first_stage_windows", "WindowPool", "fit_first_stage", "FIRST_STAGE_SETTINGS"]
 
@@ -62,8 +62,8 @@ class WindowPool:
 
     Parameters
     ----------
-    frames : list of (image shape (H, W), cascade levels (:func:`~tracking.face.cascade.opencv_levels`
-        of the frame's :func:`~tracking.face.cascade.base_image`), face boxes (F, 4))
+    frames : list of (image shape (H, W), cascade levels (:func:`~tracking.face.detection.cascade.opencv_levels`
+        of the frame's :func:`~tracking.face.detection.cascade.base_image`), face boxes (F, 4))
     window : (h, w)
     scale_step : float
     seed : int
@@ -155,7 +155,7 @@ def first_stage_windows(
     pos, frames = [], []
     n_faces = n_found = 0
     for i, item in enumerate(images):
-        g, truth = _scene(item, i)
+        g, truth = as_scene(item, i)
         levels = opencv_levels(base_image(g, window, min_size), window, scale_step, 256)
         frames.append((g.shape, levels, truth))
         if len(truth) and levels:
@@ -208,11 +208,11 @@ def fit_first_stage(
     model : EigenfaceModel with a calibrated threshold
     images : frames, as :func:`first_stage_windows`
     crops : sequence of (N_i, h, w) float grey face crops aligned as the model's, optional
-        More positives, each array a group of its own (:func:`tracking.face.boost.fit_stage`'s
+        More positives, each array a group of its own (:func:`tracking.face.detection.boost.fit_stage`'s
         ``groups``: e.g. real faces apart from rendered ones, so that the cascade keeps the
         real ones though they are few); the frames' windows are group 0.
     n_stages, n_negatives, hit_rate, max_false_alarm, max_weak
-        See :func:`tracking.face.boost.fit_cascade`.
+        See :func:`tracking.face.detection.boost.fit_cascade`.
     margin, seed
     progress : function (str) -> None, optional
 

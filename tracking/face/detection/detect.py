@@ -4,24 +4,24 @@ For each pyramid level the image is shrunk (area averaging) so that faces of one
 model's ``h x w`` window, the windows of the level are scored at once (:func:`score_map`:
 correlations of the image and of its Laplacian with the eigenfaces, the mean faces, the
 nuisance basis and the mask give every window's face-space coordinates, residuals and contrast;
-:mod:`tracking.face.eigenfaces` explains why that is exact), and the local maxima that reach the
+:mod:`tracking.face.detection.eigenfaces` explains why that is exact), and the local maxima that reach the
 threshold become candidate boxes. By default (:func:`detect`) the model's first-stage cascade
-(:mod:`tracking.face.cascade`, an MB-LBP cascade distilled from the model) scans the upright image
+(:mod:`tracking.face.detection.cascade`, an MB-LBP cascade distilled from the model) scans the upright image
 in one OpenCV call and the model scores only the windows near its hits, at every roll
-(:mod:`tracking.face.staged`); without one (another model, or ``stride`` given) a grid of step 2
+(:mod:`tracking.face.detection.staged`); without one (another model, or ``stride`` given) a grid of step 2
 is scored (direct convolutions) and its local maxima down to :data:`COARSE_MARGIN` under the
 threshold are refined to the best window within a pixel (:func:`window_stats_at`: those windows
 gathered); ``stride=1`` scores every window (FFT correlations). Greedy non-maximum suppression
 across all levels keeps the best of overlapping boxes.
 
 The threshold is the model's, calibrated when the model was built on face-free images (see
-:func:`tracking.face.train.calibrate_threshold`), unless one is given.
+:func:`tracking.face.detection.train.calibrate_threshold`), unless one is given.
 
 Boxes are ``(x, y, w, h)`` in pixels of the input image with OpenCV's ``Rect`` convention: the box
 covers ``x <= u < x + w`` where pixel column ``j`` spans ``[j, j + 1)`` (so a box's centre in
 pixel-centre coordinates is ``(x + w / 2 - 0.5, y + h / 2 - 0.5)``). A box is the model's window:
 for the shipped model, a face crop aligned like scikit-image's ``lfw_subset`` faces (eyes about a
-third of the way down, mouth about 70 %, see :data:`tracking.face.train.CROP_LANDMARKS`).
+third of the way down, mouth about 70 %, see :data:`tracking.face.detection.train.CROP_LANDMARKS`).
 """
 
 from __future__ import annotations
@@ -35,23 +35,16 @@ import cv2
 import numpy as np
 
 from capture.errors import InputError, ShapeError
-from tracking.face.eigenfaces import EigenfaceModel, as_grey, load_default
-from tracking.face.cascade import LBPCascade
-from tracking.face.pyramid import _local_maxima, boxes_moved, pyramid_levels, pyramid_scales
-from tracking.face.staged import _near_regions, resolve_first_stage, staged_candidates
-from tracking.face.windows import (  # noqa: F401  (window_stats and window_stats_at re-exported: their old home)
-    _prepared,
-    _scores_at,
-    score_map,
-    window_stats,
-    window_stats_at,
-)
+from tracking.face.detection.cascade import LBPCascade
+from tracking.face.detection.eigenfaces import EigenfaceModel
+from tracking.face.detection.modelfile import load_default
+from tracking.face.detection.pixels import as_grey
+from tracking.face.detection.pyramid import _local_maxima, boxes_moved, pyramid_levels, pyramid_scales
+from tracking.face.detection.staged import _near_regions, resolve_first_stage, staged_candidates
+from tracking.face.detection.windows import _prepared, _scores_at, score_map
 
 __all__ = [
     "Detection",
-    "window_stats",
-    "window_stats_at",
-    "score_map",
     "pyramid_scales",
     "pyramid_levels",
     "candidates",
@@ -66,7 +59,7 @@ __all__ = [
 
 #: How far under the threshold the local maxima of the stride-2 grid are refined (score units),
 #: :func:`detect`'s default scan: deep enough that the refined windows are nearly those the
-#: every-window scan finds (session 14, every frame on its own: the issue-bar face takes 298 of
+#: every-window scan finds (2026-12-21, ed89c6b, every frame on its own: the issue-bar face takes 298 of
 #: 360 against 300, the tests' short takes 81 of 90 as it; 5 found 280 and 79, 9 299 and 81 at
 #: twice the time, since under the verifier's gate the grid has many more maxima; the bench's
 #: 640 x 480 frames the same heads as every window), at about half its time or less.
@@ -89,7 +82,7 @@ class Detection:
         The model's score of the window (higher is more face-like).
     tracked : bool
         Kept below the detection threshold because a face was found near it in the previous
-        frame (:func:`tracking.face.follow.follow_faces`); False for every detection of
+        frame (:func:`tracking.face.detection.follow.follow_faces`); False for every detection of
         :func:`detect`.
     """
 
@@ -159,7 +152,7 @@ def candidates(
 
     Parameters
     ----------
-    image : (H, W) grey or (H, W, 3|4) BGR(A) image (see :func:`~tracking.face.eigenfaces.as_grey`)
+    image : (H, W) grey or (H, W, 3|4) BGR(A) image (see :func:`~tracking.face.detection.pixels.as_grey`)
     model : EigenfaceModel
     threshold : float
         Score threshold (``-inf`` keeps every local maximum).
@@ -169,7 +162,7 @@ def candidates(
     coarse_margin : float, score units (default :data:`COARSE_MARGIN`)
     cascade : bool
         Scan with the model's prefilter (stride 2 only). Measured with the shipped model (see
-        BENCHMARKS.md, session 14): the bench frames' recall of the full scan at about 60 % of the
+        BENCHMARKS.md, 2026-12-21, ed89c6b): the bench frames' recall of the full scan at about 60 % of the
         stride-2 scan's time, but it misses the face in skimage's astronaut photo (the prefilter
         scores it under its threshold; only 1.5 units lower, where it is slower than the full
         scan, finds it): off by default.
@@ -181,11 +174,11 @@ def candidates(
         Also every window near one of ``boxes`` ((M, 4) float, x, y, w, h pixels), scored
         whatever the grid, down to ``near_threshold``: the local maxima among the windows whose
         box centre is within ``centre_tol`` of a box's width of its centre and whose width is
-        within a factor ``size_tol`` of its width (what :func:`tracking.face.follow.follow_step`
-        looks for near a face it follows; :func:`tracking.face.follow.follow_faces` scans the
+        within a factor ``size_tol`` of its width (what :func:`tracking.face.detection.follow.follow_step`
+        looks for near a face it follows; :func:`tracking.face.detection.follow.follow_faces` scans the
         rest of the frame at the threshold only).
     first_stage : LBPCascade, optional
-        Scan with this MB-LBP cascade instead (:func:`tracking.face.staged.staged_candidates`:
+        Scan with this MB-LBP cascade instead (:func:`tracking.face.detection.staged.staged_candidates`:
         one OpenCV scan of the upright image, the model scoring only the windows near its hits,
         at every roll in ``angles``); ``stride``, ``coarse_margin`` and ``cascade`` are then
         unused (``near`` still scores every window near its boxes). Its window must be the
@@ -283,7 +276,7 @@ def _near_level(model: EigenfaceModel, level: np.ndarray, sx: float, sy: float, 
 
     ``near`` is (centres (M, 2) box-convention x, y in the scanned image's pixels, widths (M,),
     threshold, centre_tol, size_tol); ``sx``, ``sy``: image pixels per level pixel; ``prepared``:
-    a function giving :func:`~tracking.face.windows._prepared` of the level (computed once per level).
+    a function giving :func:`~tracking.face.detection.windows._prepared` of the level (computed once per level).
     """
     centres, widths, thr, ctol, stol = near
     h, w = model.patch_shape
@@ -481,10 +474,10 @@ def detect(
     ----------
     image : (H, W) grey, (H, W, 3) BGR or (H, W, 4) BGRA image; uint8, uint16 or float
     model : EigenfaceModel, optional
-        Default :func:`~tracking.face.eigenfaces.load_default`.
+        Default :func:`~tracking.face.detection.modelfile.load_default`.
     threshold : float, optional
         Score threshold; default the model's (calibrated on face-free images when it was built, plus
-        :data:`tracking.face.train.THRESHOLD_MARGIN` for the shipped one).
+        :data:`tracking.face.detection.train.THRESHOLD_MARGIN` for the shipped one).
     min_size, max_size : float, pixels
         Smallest and largest face box width searched (default largest: the image's shorter side).
     scale_step : float > 1
@@ -499,7 +492,7 @@ def detect(
         direct convolutions, its local maxima down to :data:`COARSE_MARGIN` under the threshold
         refined to the best window within a pixel: nearly the windows the every-window scan
         finds (the issue-bar face takes every frame alone: 298 of 360 faces against 300), in
-        about half its time on 640 x 480 frames (BENCHMARKS.md, session 14). 1: every window (FFT
+        about half its time on 640 x 480 frames (BENCHMARKS.md, 2026-12-21, ed89c6b). 1: every window (FFT
         correlations, what the threshold is calibrated on).
     angles : sequence of float, degrees
         In-plane rotations searched (see :func:`candidates`); the shipped model's threshold is
@@ -508,8 +501,8 @@ def detect(
         Scan with the model's prefilter first (see :func:`candidates`).
     first_stage : LBPCascade, "auto" or None
         Scan with this MB-LBP cascade first (see :func:`candidates` and
-        :mod:`tracking.face.staged`). ``"auto"`` (the default): the shipped cascade
-        (:func:`tracking.face.cascade.load_default_first_stage`) when ``model`` is the one it
+        :mod:`tracking.face.detection.staged`). ``"auto"`` (the default): the shipped cascade
+        (:func:`tracking.face.detection.cascadefile.load_default_first_stage`) when ``model`` is the one it
         was trained on and neither ``stride`` nor ``cascade`` is given, else none. None: no
         first stage.
 

@@ -2,8 +2,8 @@
 
 What ``markerless detect faces`` runs: :func:`iter_detect_files` reads each path (an image OpenCV
 decodes, or a video read frame by frame with a progress bar) and runs
-:func:`tracking.face.detect.detect` on each image and
-:func:`tracking.face.follow.follow_faces` on each video (its frames in order, faces kept through
+:func:`tracking.face.detection.detect.detect` on each image and
+:func:`tracking.face.detection.follow.follow_faces` on each video (its frames in order, faces kept through
 weak frames; or every frame on its own); :func:`detect_files` collects the results.
 """
 
@@ -17,13 +17,12 @@ import cv2
 import numpy as np
 
 from capture.errors import FileFormatError
-from tracking.face.detect import detect
-from tracking.face.eigenfaces import EigenfaceModel, load_default
-from tracking.face.follow import follow_faces
+from tracking.face.detection.detect import detect
+from tracking.face.detection.eigenfaces import EigenfaceModel
+from tracking.face.detection.follow import follow_faces
+from tracking.face.detection.modelfile import load_default
 
-__all__ = ["detect_files", "iter_detect_files", "IMAGE_EXTENSIONS"]
-
-IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp")
+__all__ = ["detect_files", "iter_detect_files"]
 
 
 def _read_image(path: Path) -> np.ndarray:
@@ -49,8 +48,8 @@ def iter_detect_files(
 
     Parameters
     ----------
-    paths : iterable of paths; videos are recognised by extension
-        (:data:`capture.video.VIDEO_EXTENSIONS`), everything else is read as an image.
+    paths : iterable of paths; a video is any container FFmpeg decodes, recognised by probing the
+        file whatever its name (:func:`capture.video.media_kind`), a still image is read as one.
     model : EigenfaceModel, optional
     frame_step : int
         Use every ``frame_step``-th frame of videos.
@@ -60,11 +59,11 @@ def iter_detect_files(
         A progress bar on stderr per video.
     track : bool
         Videos: keep a face found in one frame (of those used) through the next frames where it
-        scores below the threshold (:func:`~tracking.face.follow.follow_faces`); False: every
+        scores below the threshold (:func:`~tracking.face.detection.follow.follow_faces`); False: every
         frame on its own.
     **detect_kwargs
         Passed to :func:`detect` (``threshold``, ``min_size``, ``max_size``, ``scale_step``,
-        ``stride``, ``angles``; with ``track``, what :func:`~tracking.face.follow.follow_faces`
+        ``stride``, ``angles``; with ``track``, what :func:`~tracking.face.detection.follow.follow_faces`
         takes).
 
     Yields
@@ -77,20 +76,19 @@ def iter_detect_files(
     Raises
     ------
     FileFormatError
-        A missing or unreadable image or video (naming it); results already yielded stand.
+        A missing file, or one that is neither a video FFmpeg decodes nor an image OpenCV reads
+        (naming it); results already yielded stand.
     """
-    from capture.video import VIDEO_EXTENSIONS, VideoReader
+    from capture.video import VideoReader, media_kind
 
     model = load_default() if model is None else model
     step = max(int(frame_step), 1)
     for p in paths:
         path = Path(p)
-        if path.suffix.lower() not in VIDEO_EXTENSIONS:
+        if media_kind(path) == "image":
             dets = detect(_read_image(path), model, **detect_kwargs)
             yield {"source": str(path), "frame": 0, "video": False, "detections": [d.to_dict() for d in dets]}
             continue
-        if not path.is_file():
-            raise FileFormatError(path, "no such video file")
         with VideoReader(path) as reader:
             bar = _progress_bar(progress, reader, path, step, max_frames)
             index: list[int] = []

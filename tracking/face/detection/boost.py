@@ -1,4 +1,4 @@
-"""Training an MB-LBP cascade (:class:`~tracking.face.cascade.LBPCascade`) by Gentle AdaBoost.
+"""Training an MB-LBP cascade (:class:`~tracking.face.detection.cascade.LBPCascade`) by Gentle AdaBoost.
 
 Each weak classifier is a stump on one feature's 8-bit code: the 256 codes split into two sets,
 each with its own value. For squared loss the best split of categories is found by sorting
@@ -19,7 +19,7 @@ from collections.abc import Callable
 import numpy as np
 
 from capture.errors import InputError, ShapeError
-from tracking.face.cascade import LBPCascade, Stage, all_features, lbp_codes
+from tracking.face.detection.cascade import LBPCascade, Stage, all_features, lbp_codes
 
 __all__ = ["fit_stage", "fit_cascade"]
 
@@ -69,7 +69,7 @@ def fit_stage(
 
     Parameters
     ----------
-    codes_pos : (P, F) uint8, :func:`~tracking.face.cascade.lbp_codes` of the positive windows
+    codes_pos : (P, F) uint8, :func:`~tracking.face.detection.cascade.lbp_codes` of the positive windows
     codes_neg : (Q, F) uint8, of the negative windows
     hit_rate : float in (0, 1]
         Fraction of the positives the stage's threshold keeps.
@@ -167,7 +167,7 @@ def fit_cascade(
     n_negatives : int, negatives per stage
     hit_rate, max_false_alarm, max_weak, features_per_round, groups
         See :func:`fit_stage` (``groups``: one label per positive).
-    rects : (F, 4) int, optional; the features (default :func:`~tracking.face.cascade.all_features`)
+    rects : (F, 4) int, optional; the features (default :func:`~tracking.face.detection.cascade.all_features`)
     seed : int
     progress : function (str) -> None, optional; called with a line per stage
 

@@ -5,14 +5,16 @@ One flat ``.npz`` (no pickles): ``format``, ``version``, ``patch_shape``, ``detr
 files without it read as none); per face space
 (``intensity``, optionally ``laplacian``) ``<space>_mean``, ``_basis``, ``_eigenvalues``, ``_rho``;
 with learned weights ``weights_lo``, ``_hi``, ``_centre``, ``_scale``, ``_weights``, ``_bias``;
-with a verifier (:mod:`tracking.face.verifier`) ``verifier_gate``, ``verifier_n_layers`` and per
+with a verifier (:mod:`tracking.face.detection.verifier`) ``verifier_gate``, ``verifier_n_layers`` and per
 layer ``verifier_W<i>``, ``verifier_b<i>``.
-A detection prefilter (:attr:`~tracking.face.eigenfaces.EigenfaceModel.prefilter`) is stored the
+A detection prefilter (:attr:`~tracking.face.detection.eigenfaces.EigenfaceModel.prefilter`) is stored the
 same way under the prefix ``prefilter/`` (files without one read as before).
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -21,9 +23,17 @@ import numpy as np
 
 from capture.errors import FileFormatError, InputError, ShapeError
 from capture.jsonfile import atomic_path
-from tracking.face.eigenfaces import MODEL_FORMAT, MODEL_VERSION, EigenfaceModel, FaceSpace, FeatureWeights
+from tracking.face.detection.eigenfaces import EigenfaceModel
+from tracking.face.detection.facespace import FaceSpace, FeatureWeights
+from tracking.face.detection.verifier import Verifier
 
-__all__ = ["save_model", "load_model", "fingerprint", "PREFILTER_PREFIX"]
+__all__ = ["MODEL_FORMAT", "MODEL_VERSION", "DEFAULT_MODEL_PATH", "PREFILTER_PREFIX", "save_model", "load_model",
+           "load_default", "fingerprint"]
+
+MODEL_FORMAT = "markerless.eigenfaces"
+MODEL_VERSION = 1
+#: The shipped default model (built by :func:`tracking.face.detection.train.train_default`).
+DEFAULT_MODEL_PATH = Path(__file__).resolve().parent / "data" / "eigenfaces_default.npz"
 
 PREFILTER_PREFIX = "prefilter/"
 _REQUIRED = ("patch_shape", "detrend", "min_std", "threshold", "info", "intensity_mean", "intensity_basis",
@@ -94,8 +104,6 @@ def _model(d: dict, path: Path, prefix: str) -> EigenfaceModel:
         weights = FeatureWeights(*(g(f"weights_{k}") for k in ("lo", "hi", "centre", "scale", "weights")), float(g("weights_bias")))
     verifier = None
     if prefix + "verifier_gate" in d:
-        from tracking.face.verifier import Verifier
-
         n = int(g("verifier_n_layers"))
         for i in range(n):
             for k in (f"verifier_W{i}", f"verifier_b{i}"):
@@ -167,11 +175,30 @@ def load_model(path: str | os.PathLike) -> EigenfaceModel:
 def fingerprint(model: EigenfaceModel) -> str:
     """16 hex digits identifying a model by its arrays and threshold (what a first-stage cascade
     trained on it records, so that it is used with that model only)."""
-    import hashlib
-
     h = hashlib.sha256()
     for k, v in sorted(_arrays(model).items()):
         if k != "info":
             h.update(k.encode())
             h.update(np.ascontiguousarray(v).tobytes())
     return h.hexdigest()[:16]
+
+
+@functools.lru_cache(maxsize=2)
+def _load_default_cached(path: str, mtime: float) -> EigenfaceModel:
+    return load_model(path)
+
+
+def load_default() -> EigenfaceModel:
+    """The shipped default model (:data:`DEFAULT_MODEL_PATH`), read once and kept.
+
+    What it was trained on is in its ``info["summary"]`` and ``info["training_data"]`` (see
+    :func:`tracking.face.detection.train.train_default`).
+
+    Raises
+    ------
+    FileFormatError
+        The file is missing or of another version (rebuild with ``markerless train-eigenfaces``).
+    """
+    if not DEFAULT_MODEL_PATH.is_file():
+        raise FileFormatError(DEFAULT_MODEL_PATH, "the default eigenface model is missing; build it with `markerless train-eigenfaces`")
+    return _load_default_cached(str(DEFAULT_MODEL_PATH), DEFAULT_MODEL_PATH.stat().st_mtime)

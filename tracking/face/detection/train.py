@@ -1,113 +1,59 @@
-"""Building eigenface models: the data splits, fitting, threshold calibration.
+"""Building eigenface models: fitting the face spaces, learning the score, the shipped default.
 
-The shipped default model (:func:`tracking.face.eigenfaces.load_default`) is made by
+The shipped default model (:func:`tracking.face.detection.modelfile.load_default`) is made by
 :func:`train_default` from
 
-- scikit-image's ``data.lfw_subset()`` faces 0-69 (:func:`lfw_training_faces`), and
+- scikit-image's ``data.lfw_subset()`` faces 0-69 (:func:`~tracking.face.detection.training_data.lfw_training_faces`), and
 - any extra aligned face crops the caller gives; ``markerless train-eigenfaces`` passes rendered
   Candide-3 faces (:mod:`markerless.faces_training`; rendering lives on the application side
   because ``tracking`` does not import ``markerless``).
 
 ``lfw_subset`` faces 70-99 and its 100 non-faces are the *evaluation split*
-(:func:`lfw_evaluation_split`): never used to fit a model or set a threshold. The detection
-threshold is calibrated on windows of face-free images (:func:`negative_images`: scikit-image
-sample images without people, plus whatever face-free images the caller adds).
-
-The crop geometry (:data:`CROP_LANDMARKS`, :func:`crop_face`, :func:`crop_box`, ...) lives in
-:mod:`tracking.face.crops` and is re-exported here.
+(:func:`~tracking.face.detection.training_data.lfw_evaluation_split`): never used to fit a model or
+set a threshold. The detection threshold is calibrated
+(:func:`~tracking.face.detection.evaluate.calibrate_threshold`) on windows of face-free images
+(:func:`~tracking.face.detection.training_data.negative_images`: scikit-image sample images without
+people, plus whatever face-free images the caller adds). The verifier stage is trained by
+:mod:`tracking.face.detection.verifier_training`.
 """
 
 from __future__ import annotations
 
-import functools
 import math
 import os
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-import cv2
 import numpy as np
-from scipy.stats import rankdata
 
-from capture.errors import InputError, ShapeError
-from tracking.face.detect import (
-    DEFAULT_ANGLES,
-    candidates,
-    halve,
-    match_detections,
-    non_max_suppression,
-    pyramid_levels,
+from capture.errors import InputError
+from tracking.face.detection.crops import CROP_LANDMARKS, face_mask, mirror_crops
+from tracking.face.detection.detect import halve
+from tracking.face.detection.eigenfaces import EigenfaceModel
+from tracking.face.detection.evaluate import calibrate_threshold, evaluate_lfw
+from tracking.face.detection.facespace import FeatureWeights
+from tracking.face.detection.modelfile import DEFAULT_MODEL_PATH, save_model
+from tracking.face.detection.pixels import as_crops
+from tracking.face.detection.pyramid import pyramid_levels
+from tracking.face.detection.training_data import (
+    DETECT_SETTINGS,
+    LFW_TRAIN,
+    as_scene,
+    jitter_crops,
+    lfw_training_faces,
+    negative_images,
+    training_faces,
+    window_features,
 )
-from tracking.face.windows import window_stats
-from tracking.face.crops import (  # noqa: F401  (re-exported: the crop geometry's old home)
-    CROP_LANDMARKS,
-    FACE_MASK_AXES,
-    FACE_MASK_CENTRE,
-    PATCH_SHAPE,
-    box_from_landmarks,
-    crop_box,
-    crop_face,
-    crop_transform,
-    face_mask,
-    mirror_crops,
-)
-from tracking.face.eigenfaces import DEFAULT_MODEL_PATH, EigenfaceModel, FeatureWeights, as_crops, as_grey
+from tracking.face.detection.verifier_training import fit_verifier
 
-__all__ = [
-    "PATCH_SHAPE",
-    "THRESHOLD_MARGIN",
-    "CROP_LANDMARKS",
-    "FACE_MASK_CENTRE",
-    "FACE_MASK_AXES",
-    "face_mask",
-    "LFW_TRAIN",
-    "LFW_EVAL_FACES",
-    "LFW_EVAL_NONFACES",
-    "NEGATIVE_IMAGE_NAMES",
-    "lfw_training_faces",
-    "lfw_evaluation_split",
-    "crop_transform",
-    "crop_face",
-    "crop_box",
-    "box_from_landmarks",
-    "mirror_crops",
-    "negative_images",
-    "roc_auc",
-    "evaluate_lfw",
-    "calibrate_threshold",
-    "jitter_crops",
-    "fit_weights",
-    "fit_model",
-    "fit_prefilter",
-    "train_default",
-    "training_faces",
-    "DETECT_SETTINGS",
-    "MATCH",
-]
+__all__ = ["THRESHOLD_MARGIN", "fit_weights", "fit_model", "fit_prefilter", "train_default"]
 
-
-LFW_TRAIN = range(0, 70)
-LFW_EVAL_FACES = range(70, 100)
-LFW_EVAL_NONFACES = range(100, 200)
-
-#: scikit-image sample images (shipped in its wheel) that show no human face.
-NEGATIVE_IMAGE_NAMES = (
-    "brick", "grass", "gravel", "coffee", "coins", "rocket", "motorcycle_left", "hubble_deep_field",
-    "page", "text", "moon", "horse", "retina", "cell", "clock", "ihc", "logo", "microaneurysms",
-    "chelsea", "color", "chessboard_GRAY", "motorcycle_right",
-)
-
-#: Pyramid settings the default model's threshold is calibrated for (and detection defaults to).
-DETECT_SETTINGS = {"min_size": 40.0, "scale_step": 1.15, "angles": DEFAULT_ANGLES}
-#: When a detection counts as finding a known face during calibration (a false positive
-#: otherwise): centre within 25 % of the face width, width 0.7-1.4 times the face's
-#: (:func:`tracking.face.detect.match_detections`).
-MATCH = {"centre_tol": 0.25, "size_range": (0.7, 1.4)}
 #: Score units :func:`train_default` adds to the threshold :func:`calibrate_threshold` gives (at
 #: 0.05 false positives per 320 x 240 frame of its calibration images). Chosen with the follower
-#: (:data:`tracking.face.follow.TRACK_MARGIN`) on the synthetic "validation 2" and "validation 3"
-#: face takes (BENCHMARKS.md, session 13): the calibrated threshold gave 0.10 false positives per
+#: (:data:`tracking.face.detection.follow.TRACK_MARGIN`) on the synthetic "validation 2" and "validation 3"
+#: face takes (BENCHMARKS.md, 2026-12-21, dee040a): the calibrated threshold gave 0.10 false positives per
 #: frame there (posters whose two dark patches stay face-like for a whole take); 1.75 over it,
 #: 0.003 (every frame alone: recall 0.944 -> 0.886), and followed in video the recall is kept
 #: (0.990).
@@ -115,256 +61,7 @@ THRESHOLD_MARGIN = 1.75
 
 
 # ----------------------------------------------------------------------------------------------
-# data
-
-
-@functools.lru_cache(maxsize=1)
-def _lfw() -> np.ndarray:
-    from skimage import data
-
-    a = np.asarray(data.lfw_subset(), dtype=np.float64)
-    if a.shape != (200, 25, 25):
-        raise ShapeError(f"skimage.data.lfw_subset(): expected (200, 25, 25), got {a.shape}")
-    if a.max() > 1.5:  # older scikit-image returned uint8
-        a = a / 255.0
-    a.setflags(write=False)
-    return a
-
-
-def lfw_training_faces() -> np.ndarray:
-    """``lfw_subset`` faces 0-69, the only LFW images any model is fitted on.
-
-    Returns
-    -------
-    faces : (70, 25, 25) float64 grey values in [0, 1]
-    """
-    return _lfw()[LFW_TRAIN.start : LFW_TRAIN.stop].copy()
-
-
-def lfw_evaluation_split() -> tuple[np.ndarray, np.ndarray]:
-    """The held-out evaluation split of ``lfw_subset``: faces 70-99 and the 100 non-faces.
-
-    Returns
-    -------
-    faces : (30, 25, 25) float64
-    nonfaces : (100, 25, 25) float64
-    """
-    a = _lfw()
-    return a[70:100].copy(), a[100:200].copy()
-
-
-@functools.lru_cache(maxsize=1)
-def _negative_images() -> tuple[np.ndarray, ...]:
-    from skimage import data
-
-    out = []
-    for name in NEGATIVE_IMAGE_NAMES:
-        f = getattr(data, name, None)
-        if f is None:
-            continue
-        try:
-            im = np.asarray(f())
-        except Exception:  # an image this scikit-image cannot load without a download
-            continue
-        if im.ndim == 3:
-            im = im[:, :, :3][:, :, ::-1]  # RGB -> BGR
-        g = as_grey(im if im.dtype != np.bool_ else im.astype(np.uint8) * 255)
-        if g.max() > 1.5:
-            g = g / g.max()
-        g.setflags(write=False)
-        out.append(g)
-    return tuple(out)
-
-
-def negative_images() -> list[np.ndarray]:
-    """Face-free scikit-image sample images (:data:`NEGATIVE_IMAGE_NAMES`) for calibration.
-
-    Returns
-    -------
-    images : list of (H, W) float32 grey images in [0, 1]
-    """
-    return list(_negative_images())
-
-
-
-# ----------------------------------------------------------------------------------------------
-# evaluation and calibration
-
-
-def roc_auc(positive_scores, negative_scores) -> float:
-    """Area under the ROC curve: P(score of a positive > score of a negative), ties count half.
-
-    Parameters
-    ----------
-    positive_scores : (P,) float64
-    negative_scores : (Q,) float64
-        NaN scores count as the lowest possible.
-
-    Returns
-    -------
-    auc : float in [0, 1]
-    """
-    p = np.nan_to_num(np.asarray(positive_scores, dtype=np.float64).ravel(), nan=-np.inf)
-    n = np.nan_to_num(np.asarray(negative_scores, dtype=np.float64).ravel(), nan=-np.inf)
-    if len(p) == 0 or len(n) == 0:
-        raise InputError("roc_auc: need at least one positive and one negative score")
-    r = rankdata(np.concatenate([p, n]))
-    return float((r[: len(p)].sum() - len(p) * (len(p) + 1) / 2) / (len(p) * len(n)))
-
-
-def evaluate_lfw(model: EigenfaceModel) -> dict:
-    """Scores of the held-out ``lfw_subset`` split (faces 70-99 against the 100 non-faces).
-
-    Returns
-    -------
-    dict
-        ``auc``; with a calibrated threshold also ``recall`` (faces at or above it) and
-        ``false_positive_rate`` (non-faces at or above it).
-    """
-    faces, nonfaces = lfw_evaluation_split()
-    sp = model.score(faces)
-    sn = model.score(nonfaces)
-    out = {"auc": roc_auc(sp, sn), "n_faces": len(sp), "n_nonfaces": len(sn)}
-    if math.isfinite(model.threshold):
-        out["recall"] = float(np.mean(sp >= model.threshold))
-        out["false_positive_rate"] = float(np.mean(sn >= model.threshold))
-    return out
-
-
-def _scene(item, i: int) -> tuple[np.ndarray, np.ndarray]:
-    """An image, or an (image, face boxes (F, 4)) pair, as (grey, boxes)."""
-    if isinstance(item, tuple):
-        if len(item) != 2:
-            raise InputError(f"images[{i}]: expected an image or an (image, face_boxes) pair")
-        boxes = np.asarray(item[1], dtype=np.float64).reshape(-1, 4)
-        return as_grey(item[0], name=f"images[{i}]"), boxes
-    return as_grey(item, name=f"images[{i}]"), np.zeros((0, 4))
-
-
-def calibrate_threshold(
-    model: EigenfaceModel,
-    images: Sequence,
-    *,
-    false_positives_per_frame: float = 0.05,
-    frame_pixels: int = 320 * 240,
-    min_size: float = DETECT_SETTINGS["min_size"],
-    scale_step: float = DETECT_SETTINGS["scale_step"],
-    angles: Sequence[float] = DETECT_SETTINGS["angles"],
-    margin: float = 0.0,
-) -> tuple[float, dict]:
-    """A detection threshold from images whose faces (if any) are known.
-
-    Every image is scanned like :func:`tracking.face.detect.detect` does (same pyramid, same
-    non-maximum suppression, but every window scored) with no threshold; detections that do not
-    find a known face (:data:`MATCH`) are false positives. The threshold is set just
-    above the ``n + 1``-th best false positive over all images, where ``n`` is the number allowed:
-    ``false_positives_per_frame`` times the number of ``frame_pixels``-sized frames the images add
-    up to (rounded down; 0 means "none at all on these images").
-
-    Parameters
-    ----------
-    model : EigenfaceModel
-    images : sequence of images (no faces) or (image, face_boxes (F, 4)) pairs
-    false_positives_per_frame : float
-    frame_pixels : int
-    min_size, scale_step : pyramid settings (see :func:`tracking.face.detect.pyramid_scales`)
-    angles : in-plane rotations searched, degrees (see :func:`tracking.face.detect.candidates`)
-    margin : float
-        Added to the threshold (score units).
-
-    Returns
-    -------
-    threshold : float
-    notes : dict (JSON-able): images, pixels, allowed false positives, the top false-positive
-        scores, and the recall of the known faces at the threshold
-    """
-    if len(images) == 0:
-        raise InputError("calibrate_threshold: no images given")
-    fps, face_best = [], []
-    pixels = 0
-    for i, item in enumerate(images):
-        g, truth = _scene(item, i)
-        pixels += g.size
-        # every window (stride 1): a superset of what detect()'s coarse-to-fine search can return
-        boxes, scores = candidates(g, model, -np.inf, min_size=min_size, scale_step=scale_step, stride=1, angles=angles)
-        keep = non_max_suppression(boxes, scores)
-        _, fp = match_detections(boxes[keep], truth, **MATCH)
-        fps.append(scores[keep][fp])
-        for k in range(len(truth)):
-            hit = np.flatnonzero(~match_detections(boxes[keep], truth[k : k + 1], **MATCH)[1])
-            face_best.append(float(scores[keep][hit[0]]) if len(hit) else -np.inf)
-    allt = np.sort(np.concatenate(fps))[::-1] if fps else np.zeros(0)
-    n_allowed = int(math.floor(false_positives_per_frame * pixels / frame_pixels))
-    if len(allt) == 0:
-        thr = -np.inf
-    else:
-        thr = float(np.nextafter(allt[min(n_allowed, len(allt) - 1)], np.inf)) + margin
-    notes = {
-        "n_images": len(images),
-        "n_faces": len(face_best),
-        "megapixels": round(pixels / 1e6, 3),
-        "false_positives_per_frame": false_positives_per_frame,
-        "frame_pixels": frame_pixels,
-        "allowed_false_positives": n_allowed,
-        "top_false_positive_scores": [round(float(v), 5) for v in allt[:10]],
-        "face_recall_at_threshold": round(float(np.mean(np.array(face_best) >= thr)), 4) if face_best else None,
-        "min_size": min_size,
-        "scale_step": scale_step,
-        "angles": [float(a) for a in angles],
-        "margin": margin,
-    }
-    return thr, notes
-
-
-# ----------------------------------------------------------------------------------------------
 # training
-
-
-def jitter_crops(crops, copies: int = 2, seed: int = 0, *, shift_px: float = 1.0, scale: float = 0.08,
-                 rotation_deg: float = 10.0) -> np.ndarray:
-    """Randomly misaligned copies of aligned crops (the residual misalignment of a detection window).
-
-    The defaults are what :func:`tracking.face.detect.detect` leaves: the nearest pyramid level is
-    up to half a ``scale_step`` of 1.15 off (7.5 %), the nearest window up to half a pixel plus the
-    landmarks' own spread, and the head may be rolled by 10 degrees.
-
-    Parameters
-    ----------
-    crops : (N, h, w) float64
-    copies : int, copies per crop
-    seed : int
-    shift_px, scale, rotation_deg : float, maximum shift (pixels), relative scale change and
-        rotation (degrees), uniform
-
-    Returns
-    -------
-    jittered : (N * copies, h, w) float64
-    """
-    c = as_crops(crops)
-    N, h, w = c.shape
-    rng = np.random.default_rng([int(seed), 0x717])
-    out = []
-    centre = ((w - 1) / 2.0, (h - 1) / 2.0)
-    for p in c:
-        for _ in range(int(copies)):
-            M = cv2.getRotationMatrix2D(centre, float(rng.uniform(-rotation_deg, rotation_deg)), float(1 + rng.uniform(-scale, scale)))
-            M[:, 2] += rng.uniform(-shift_px, shift_px, 2)
-            out.append(cv2.warpAffine(p, M, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE))
-    return np.stack(out) if out else np.zeros((0, h, w))
-
-
-def _window_features(model: EigenfaceModel, level: np.ndarray, truth_level: np.ndarray | None = None):
-    """Feature list over all windows of a level, and the mask of usable negative windows (not
-    too flat, and not on a known face: centre within 10 % of its width, width within 0.8-1.25)."""
-    y, r, yl, rl, e, ok = window_stats(model, level)
-    if truth_level is not None and len(truth_level):
-        h, w = model.patch_shape
-        rr, cc = np.mgrid[0 : ok.shape[0], 0 : ok.shape[1]]
-        for tx, ty, tw, th in truth_level:
-            if 0.8 <= w / tw <= 1.25:
-                d = np.hypot(cc + w / 2 - (tx + tw / 2), rr + h / 2 - (ty + th / 2)) / tw
-                ok &= d > 0.10
-    return model._features(y, r, yl, rl, e), ok
 
 
 def _logistic_fit(Fp: np.ndarray, Fn: np.ndarray, l2: float, w0=None, Fq: np.ndarray | None = None,
@@ -454,13 +151,13 @@ def fit_weights(
 
     levels = []
     for i, item in enumerate(mining_images):
-        g, truth = _scene(item, i)
+        g, truth = as_scene(item, i)
         for lv in pyramid_levels(g, model.patch_shape, min_size=min_size, scale_step=scale_step):
             sx, sy = lv.shape[1] / g.shape[1], lv.shape[0] / g.shape[0]
             levels.append((lv, truth * np.array([sx, sy, sx, sy])))
     neg = []
     for lv, tl in levels:
-        feats, ok = _window_features(model, lv, tl)
+        feats, ok = window_features(model, lv, tl)
         idx = np.flatnonzero(ok)
         idx = rng.choice(idx, min(len(idx), samples_per_level), replace=False) if len(idx) else idx
         neg.append(np.stack([f.ravel()[idx] for f in feats], axis=1).astype(np.float32))
@@ -497,7 +194,7 @@ def fit_weights(
             break
         new = []
         for lv, tl in levels:
-            feats, ok = _window_features(model, lv, tl)
+            feats, ok = window_features(model, lv, tl)
             s = scored._combine(feats)
             idx = np.flatnonzero(ok & (s > 0))
             if len(idx) > mined_per_level:
@@ -583,7 +280,7 @@ def fit_prefilter(
     passes ``pass_rate`` of the (jittered) training faces that the full model accepts; the full
     features are then computed only near the prefilter's local maxima. Faces unlike the training
     faces can score lower there: with the shipped model the cascade misses the face in skimage's
-    astronaut photo, and it is not faster (see :func:`tracking.face.detect.candidates`).
+    astronaut photo, and it is not faster (see :func:`tracking.face.detection.detect.candidates`).
 
     Parameters
     ----------
@@ -618,22 +315,6 @@ def fit_prefilter(
     notes = {"n_components": pf.n_components, "pass_rate": float(pass_rate), "threshold": round(thr, 5),
              "n_faces_accepted": int(len(accepted)), "learned_weights": notes}
     return model.replace(prefilter=pf.with_threshold(thr)), notes
-
-
-def training_faces(extra_faces=None, *, lfw_weight: int = 4, lfw_mirror: bool = True) -> np.ndarray:
-    """The face crops :func:`train_default` fits on: ``lfw_subset`` faces 0-69 (and their mirror
-    images), each ``lfw_weight`` times, then ``extra_faces``.
-
-    Returns
-    -------
-    faces : (N, 25, 25) float grey crops (float32, as :func:`as_crops` gives)
-    """
-    lfw = lfw_training_faces()
-    real = np.concatenate([lfw, mirror_crops(lfw)]) if lfw_mirror else lfw
-    parts = [np.repeat(real, max(int(lfw_weight), 1), axis=0)]
-    if extra_faces is not None:
-        parts.append(as_crops(extra_faces, PATCH_SHAPE, name="extra_faces"))
-    return np.concatenate(parts)
 
 
 def train_default(
@@ -676,7 +357,7 @@ def train_default(
     ----------
     output_path : path, optional
         Where to write the ``.npz``; default the shipped
-        :data:`~tracking.face.eigenfaces.DEFAULT_MODEL_PATH`.
+        :data:`~tracking.face.detection.modelfile.DEFAULT_MODEL_PATH`.
     extra_faces : (M, 25, 25) grey crops aligned like :data:`CROP_LANDMARKS`, optional
         More training faces (``markerless train-eigenfaces`` gives rendered Candide faces).
     negative_crops : (M, 25, 25) grey crops, optional
@@ -690,7 +371,7 @@ def train_default(
     n_components, n_laplacian_components : int
         Intensity and Laplacian eigenfaces kept.
     cross_components : int
-        See :attr:`~tracking.face.eigenfaces.EigenfaceModel.cross_components`.
+        See :attr:`~tracking.face.detection.eigenfaces.EigenfaceModel.cross_components`.
     lfw_weight : int
         Each LFW training face is used this many times.
     lfw_mirror : bool
@@ -711,7 +392,7 @@ def train_default(
     min_std : float
         See :attr:`~EigenfaceModel.min_std`, in the units ``log_offset`` gives (0.02 suits the log).
     verifier : bool
-        Give the score a second stage (:func:`tracking.face.verifier.fit_verifier`, with
+        Give the score a second stage (:func:`tracking.face.detection.verifier_training.fit_verifier`, with
         ``verifier_kwargs``) before the threshold is calibrated.
     seed : int
 
@@ -747,8 +428,6 @@ def train_default(
                                           rounds=rounds, seed=seed)
     verifier_notes = None
     if learn_weights and verifier:
-        from tracking.face.verifier import fit_verifier
-
         model, verifier_notes = fit_verifier(model, faces, negs[0::2] + list(mining_images), negative_crops=negative_crops,
                                              seed=seed, **dict(verifier_kwargs or {}))
     thr, notes = calibrate_threshold(model, negs[1::2] + list(calibration_images), frame_pixels=frame_pixels,
@@ -776,7 +455,7 @@ def train_default(
     summary["lfw_evaluation"] = evaluate_lfw(model)
     if prefilter:
         # the prefilter passes the faces the calibrated threshold accepts, not only those over the
-        # margin: in video, faces are followed below the threshold (tracking.face.follow)
+        # margin: in video, faces are followed below the threshold (tracking.face.detection.follow)
         model, summary["prefilter"] = fit_prefilter(model.with_threshold(thr - margin), faces, negs[0::2] + list(mining_images),
                                                     n_components=prefilter_components,
                                                     cross_components=prefilter_cross_components,
@@ -784,7 +463,7 @@ def train_default(
     model = model.with_threshold(thr, calibration=notes, learned_weights=weight_notes,
                                  summary={k: v for k, v in summary.items() if k not in ("calibration", "learned_weights")})
     path = Path(output_path) if output_path is not None else DEFAULT_MODEL_PATH
-    model.save(path)
+    save_model(model, path)
     summary["path"] = str(path)
     summary["seconds"] = round(time.perf_counter() - t0, 2)
     return summary

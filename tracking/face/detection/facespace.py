@@ -1,6 +1,5 @@
 """Face spaces (a mean, an orthonormal basis and its variances, fitted by SVD) and the learned
-feature weights of an eigenface model's score (:mod:`tracking.face.eigenfaces`, which re-exports
-both)."""
+feature weights of an eigenface model's score (:mod:`tracking.face.detection.eigenfaces`)."""
 
 from __future__ import annotations
 

@@ -9,8 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from capture.errors import FileFormatError, InputError, ShapeError
-from tracking.face.boost import fit_cascade, fit_stage
-from tracking.face.cascade import LBPCascade, Stage, all_features, grid, hit_positions, lbp_codes, opencv_levels
+from tracking.face.detection.boost import fit_cascade, fit_stage
+from tracking.face.detection.cascade import LBPCascade, Stage, all_features, grid, hit_positions, lbp_codes, opencv_levels
 
 WIN = (25, 25)
 

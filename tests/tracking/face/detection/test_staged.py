@@ -8,13 +8,15 @@ from skimage import data
 
 from capture.errors import FileFormatError, InputError
 from markerless.faces_training import render_scene
-from tracking.face.cascade import LBPCascade, Stage, all_features, load_cascade, load_default_first_stage, save_cascade
-from tracking.face.detect import box_iou, candidates, detect, match_detections
-from tracking.face.eigenfaces import as_grey, load_default
-from tracking.face.first_stage import fit_first_stage
-from tracking.face.modelfile import fingerprint
-from tracking.face import staged
-from tracking.face.staged import cascade_hits, staged_candidates
+from tracking.face.detection import staged
+from tracking.face.detection.cascade import LBPCascade, Stage, all_features
+from tracking.face.detection.cascadefile import load_cascade, load_default_first_stage, save_cascade
+from tracking.face.detection.detect import box_iou, candidates, detect, match_detections
+from tracking.face.detection.first_stage import fit_first_stage
+from tracking.face.detection.modelfile import load_default
+from tracking.face.detection.modelfile import fingerprint
+from tracking.face.detection.pixels import as_grey
+from tracking.face.detection.staged import cascade_hits, staged_candidates
 
 
 def _pass_all(window=(25, 25)) -> LBPCascade:

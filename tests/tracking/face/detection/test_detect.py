@@ -11,32 +11,18 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from capture.errors import FileFormatError, InputError, ShapeError
-from tracking.face.detect import (
-    Detection,
-    box_iou,
-    candidates,
-    detect,
-    halve,
-    match_detections,
-    non_max_suppression,
-    pyramid_scales,
-    score_map,
-    window_stats,
-    window_stats_at,
-)
-from tracking.face.detect_files import detect_files
-from tracking.face.eigenfaces import EigenfaceModel, load_default
-from tracking.face.train import (
-    face_mask,
-    fit_prefilter,
-    fit_weights,
-    lfw_evaluation_split,
-    lfw_training_faces,
-    negative_images,
-)
+from tracking.face.detection.crops import face_mask
+from tracking.face.detection.detect import Detection, box_iou, candidates, detect, halve, match_detections, non_max_suppression
+from tracking.face.detection.detect_files import detect_files
+from tracking.face.detection.eigenfaces import EigenfaceModel
+from tracking.face.detection.modelfile import load_default
+from tracking.face.detection.pyramid import pyramid_scales
+from tracking.face.detection.train import fit_prefilter, fit_weights
+from tracking.face.detection.training_data import lfw_evaluation_split, lfw_training_faces, negative_images
+from tracking.face.detection.windows import score_map, window_stats, window_stats_at
 
 #: The astronaut's face in skimage.data.astronaut() (512 x 512), (x, y, w, h) pixels: the
-#: lfw_subset-style box (tracking.face.train.box_from_landmarks) of the eye centres (203, 102) and
+#: lfw_subset-style box (tracking.face.detection.crops.box_from_landmarks) of the eye centres (203, 102) and
 #: (247, 103) and the mouth centre (225, 143), read off the photo by hand. (OpenCV's Haar cascade
 #: finds (177, 66, 95, 95) there: IoU 0.69 with this box.)
 ASTRONAUT_FACE = (175.6, 62.2, 114.7, 114.7)
@@ -118,7 +104,7 @@ def test_window_stats_at_chosen_windows_are_those_of_the_whole_image(small_model
 
 def _no_hits(window):
     """A first stage that passes no window (its one stump's value is under its threshold)."""
-    from tracking.face.cascade import LBPCascade, Stage, all_features
+    from tracking.face.detection.cascade import LBPCascade, Stage, all_features
 
     stage = Stage(np.array([0]), np.ones((1, 256), bool), np.array([[0.0, 0.0]]), 0.5)
     return LBPCascade(tuple(window), all_features(tuple(window))[:1], (stage,))
@@ -127,7 +113,7 @@ def _no_hits(window):
 def test_near_windows_are_those_of_the_every_window_scan_near_the_boxes(small_model):
     """``candidates(near=...)``: every window near a followed face scored down to a low threshold,
     whatever the grid: the local maxima there are the every-window scan's, rolls included."""
-    from tracking.face.follow import _near
+    from tracking.face.detection.follow import _near
 
     rng = np.random.default_rng(4)
     img = cv2.GaussianBlur(rng.random((120, 160)).astype(np.float32), (0, 0), 2) * 0.5 + 0.25
@@ -255,7 +241,7 @@ def test_astronaut_face_is_found():
     assert iou.max() >= 0.5, f"best IoU {iou.max():.2f}, detections {[d.to_dict() for d in dets[:3]]}"
 
 
-def test_detect_files_images_and_video(tmp_path):
+def test_detect_files_images_and_video(tmp_path, write_wmv):
     img = astronaut_bgr()
     cv2.imwrite(str(tmp_path / "a.png"), img)
     cv2.imwrite(str(tmp_path / "g.png"), cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
@@ -274,14 +260,20 @@ def test_detect_files_images_and_video(tmp_path):
     # the same frame three times: following adds nothing to what every frame on its own gives
     alone = detect_files([tmp_path / "v.mp4"], track=False)
     assert alone == out[2:]
+    # any container FFmpeg decodes is a video whatever its name (a webcam's .wmv); a still image
+    # stays an image whatever its name; a file that is neither is named
+    write_wmv(tmp_path / "w.wmv", [small] * 2)
+    assert [(o["source"].rsplit("/", 1)[-1], o["frame"]) for o in detect_files([tmp_path / "w.wmv"])] == [("w.wmv", 0), ("w.wmv", 1)]
+    (tmp_path / "a.mp4").write_bytes((tmp_path / "a.png").read_bytes())
+    assert detect_files([tmp_path / "a.mp4"]) == [dict(out[0], source=str(tmp_path / "a.mp4"))]
     (tmp_path / "bad.png").write_bytes(b"nope")
-    with pytest.raises(FileFormatError):
+    with pytest.raises(FileFormatError, match="bad.png.*neither a video"):
         detect_files([tmp_path / "bad.png"])
 
 
 def test_rolled_faces_are_found_with_rotations():
     """A face rolled by 10 degrees: the rotated scans find it where it is, and the box maps back."""
-    from tracking.face.train import crop_box
+    from tracking.face.detection.crops import crop_box
 
     m = load_default()
     rng = np.random.default_rng(3)

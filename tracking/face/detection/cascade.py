@@ -6,8 +6,8 @@ about 1.5 million windows over its pyramid and three rolls. A cascade of multi-b
 patterns (MB-LBP: a 3 x 3 grid of ``bw x bh`` blocks, each block's grey-value sum compared with
 the centre block's, 8 bits) costs a few integer additions per window from an integral image, and
 OpenCV's ``CascadeClassifier`` evaluates one in C++ over a whole pyramid in one call. The
-cascade here is trained (:mod:`tracking.face.boost`) to pass the windows the eigenface model
-accepts, at any of its rolls, and as few others as it can; :func:`tracking.face.detect.detect`
+cascade here is trained (:mod:`tracking.face.detection.boost`) to pass the windows the eigenface model
+accepts, at any of its rolls, and as few others as it can; :func:`tracking.face.detection.detect.detect`
 then scores only the windows near the cascade's hits with the model.
 
 The cascade is stored as OpenCV's own cascade XML (``featureType`` ``LBP``, categorical stumps of
@@ -29,40 +29,25 @@ The cascade is stored as OpenCV's own cascade XML (``featureType`` ``LBP``, cate
 
 from __future__ import annotations
 
-import functools
 import json
 import math
-import os
 import re
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Mapping
 
 import cv2
 import numpy as np
 
 from capture.errors import FileFormatError, InputError, ShapeError
-from capture.jsonfile import atomic_write_bytes
 
-__all__ = ["LBPCascade", "Stage", "lbp_codes", "all_features", "to_uint8", "opencv_levels", "grid", "hit_positions", "base_image", "save_cascade",
-           "load_cascade", "first_stage_path", "load_default_first_stage", "DEFAULT_FIRST_STAGE_PATH", "CASCADE_FORMAT"]
+__all__ = ["LBPCascade", "Stage", "lbp_codes", "all_features", "to_uint8", "opencv_levels", "grid", "hit_positions", "base_image",
+           "CASCADE_FORMAT"]
 
 #: What the ``<!-- -->`` header comment of a cascade file written here says (informational;
 #: OpenCV ignores comments).
 CASCADE_FORMAT = "markerless.lbp_cascade 1"
 
-
-def first_stage_path(model_path: str | os.PathLike) -> Path:
-    """Where the first-stage cascade of the eigenface model file ``model_path`` lives: beside it,
-    ``<stem>_first_stage.xml``."""
-    p = Path(model_path)
-    return p.with_name(p.stem + "_first_stage.xml")
-
-
-#: The shipped first stage of the default eigenface model (``markerless train-eigenfaces`` rebuilds
-#: both; ``--first-stage-only`` this one alone).
-DEFAULT_FIRST_STAGE_PATH = first_stage_path(Path(__file__).resolve().parent / "data" / "eigenfaces_default.npz")
 
 # the block each of the code's bits compares with the centre block, (row, column), bit 7 first
 _BITS = ((0, 0), (0, 1), (0, 2), (1, 2), (2, 2), (2, 1), (2, 0), (1, 0))
@@ -251,46 +236,6 @@ class LBPCascade:
             raise FileFormatError("cascade", "OpenCV could not read it")
         object.__setattr__(self, "_clf", clf)
         return clf
-
-
-def save_cascade(cascade: LBPCascade, path: str | os.PathLike) -> Path:
-    """Write a cascade as OpenCV cascade XML, atomically."""
-    return atomic_write_bytes(path, cascade.to_xml().encode("utf-8"))
-
-
-def load_cascade(path: str | os.PathLike) -> LBPCascade:
-    """Read a cascade XML written by :func:`save_cascade`.
-
-    Raises
-    ------
-    FileFormatError
-        Missing, unreadable, truncated, or not an LBP cascade of stumps.
-    """
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as e:
-        raise FileFormatError(path, f"cannot read the cascade ({e.__class__.__name__}: {e})") from None
-    return LBPCascade.from_xml(text, source=str(path))
-
-
-@functools.lru_cache(maxsize=4)
-def _default_cached(path: str, mtime: float) -> LBPCascade:
-    return load_cascade(path)
-
-
-def load_default_first_stage() -> LBPCascade:
-    """The shipped first stage of the default eigenface model (:data:`DEFAULT_FIRST_STAGE_PATH`).
-
-    Raises
-    ------
-    FileFormatError
-        The file is missing or unreadable (rebuild with ``markerless train-eigenfaces``).
-    """
-    p = DEFAULT_FIRST_STAGE_PATH
-    if not p.is_file():
-        raise FileFormatError(p, "the default first-stage cascade is missing; build it with `markerless train-eigenfaces`")
-    return _default_cached(str(p), p.stat().st_mtime)
 
 
 def _comment(info: Mapping[str, Any]) -> str:

@@ -11,9 +11,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from capture.errors import InputError
-from tracking.face.detect import Detection, box_iou, candidates, detect, non_max_suppression
-from tracking.face.eigenfaces import load_default
-from tracking.face.follow import MAX_MISSED_FRAMES, TRACK_MARGIN, Track, follow_faces, follow_step
+from tracking.face.detection.detect import Detection, box_iou, candidates, detect, non_max_suppression
+from tracking.face.detection.follow import MAX_MISSED_FRAMES, TRACK_MARGIN, Track, follow_faces, follow_step
+from tracking.face.detection.modelfile import load_default
 
 FACE = np.array([100.0, 50.0, 60.0, 60.0])
 

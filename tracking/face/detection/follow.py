@@ -1,10 +1,10 @@
-"""Face detection in video: :func:`~tracking.face.detect.detect` on every frame, with hysteresis.
+"""Face detection in video: :func:`~tracking.face.detection.detect.detect` on every frame, with hysteresis.
 
 A face found in one frame is looked for again in the next one near where it was, at a lower
 threshold (:data:`TRACK_MARGIN` below the model's): a head that turns away or into shadow for a
 few frames scores below the detection threshold but still well above the face-free windows around
 it. A face is only ever *started* at the full threshold, so the false positives of face-free
-frames are those of :func:`~tracking.face.detect.detect`; a false positive can be kept longer,
+frames are those of :func:`~tracking.face.detection.detect.detect`; a false positive can be kept longer,
 for at most ``max_tracked_frames`` frames after the last frame that detected it outright
 (:func:`follow_step`). A face not seen at all in a frame (no window near it reaches the track
 threshold, or the best one overlaps another detection) is not forgotten at once: it is looked for
@@ -13,7 +13,7 @@ dips under the track threshold for a frame or two on its way; a window beside it
 detection threshold for a frame does not end it).
 
 Every frame is still scanned whole (the score maps cost the same at either threshold), so a
-face entering the picture is found as in :func:`~tracking.face.detect.detect`.
+face entering the picture is found as in :func:`~tracking.face.detection.detect.detect`.
 """
 
 from __future__ import annotations
@@ -24,21 +24,23 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from capture.errors import InputError
-from tracking.face.cascade import LBPCascade
-from tracking.face.detect import DEFAULT_ANGLES, Detection, box_iou, candidates, non_max_suppression
-from tracking.face.eigenfaces import EigenfaceModel, as_grey, load_default
-from tracking.face.staged import resolve_first_stage
+from tracking.face.detection.cascade import LBPCascade
+from tracking.face.detection.detect import DEFAULT_ANGLES, Detection, box_iou, candidates, non_max_suppression
+from tracking.face.detection.eigenfaces import EigenfaceModel
+from tracking.face.detection.modelfile import load_default
+from tracking.face.detection.pixels import as_grey
+from tracking.face.detection.staged import resolve_first_stage
 
 __all__ = ["TRACK_MARGIN", "MAX_MISSED_FRAMES", "MAX_TRACKED_FRAMES", "Track", "follow_faces", "follow_step"]
 
 #: How far below the model's detection threshold a face found in the previous frames is kept, in
 #: score units. Chosen with :data:`MAX_TRACKED_FRAMES`, :data:`MAX_MISSED_FRAMES` and the
-#: shipped threshold's margin (:data:`tracking.face.train.THRESHOLD_MARGIN`) on the synthetic
+#: shipped threshold's margin (:data:`tracking.face.detection.train.THRESHOLD_MARGIN`) on the synthetic
 #: "validation 2" and "validation 3" face takes of BENCHMARKS.md (2,070 camera frames; not the
 #: issue's bar takes nor the tests' short takes): of margins 1.0-6.0 (6: as deep as the scan
 #: went), 10-30 frames kept, 0-2 frames missed and threshold margins 0-2, the settings with the
 #: best recall there while the false positives stay under 0.025 per frame, the smallest of equals
-#: (session 13: recall 0.990, 0.003 false positives per frame; every frame alone at that
+#: (2026-12-21, dee040a: recall 0.990, 0.003 false positives per frame; every frame alone at that
 #: threshold 0.886 / 0.003; recall is flat from margin 4.5 on). A face is started only at the
 #: threshold, then followed down to this far below it.
 TRACK_MARGIN = 6.0
@@ -105,7 +107,7 @@ def follow_step(
     tracks : sequence of Track
         The faces of the previous frame (what the previous call returned; empty at the start).
     boxes : (N, 4) float64, (x, y, w, h) pixels
-        The frame's candidate windows (:func:`~tracking.face.detect.candidates`), all those
+        The frame's candidate windows (:func:`~tracking.face.detection.detect.candidates`), all those
         scoring at least ``track_threshold``.
     scores : (N,) float64
     threshold, track_threshold : float, score units
@@ -123,13 +125,13 @@ def follow_step(
         "Near" a face: a window whose centre is within ``centre_tol`` of its widths of the
         face's box centre and whose width is within a factor ``size_tol`` of the box's.
     nms_iou : float
-        See :func:`~tracking.face.detect.non_max_suppression`.
+        See :func:`~tracking.face.detection.detect.non_max_suppression`.
 
     Returns
     -------
     detections : list of Detection
         Those reaching ``threshold`` after non-maximum suppression, best first (what
-        :func:`~tracking.face.detect.detect` gives), then for each previous face that none of
+        :func:`~tracking.face.detection.detect.detect` gives), then for each previous face that none of
         them is near, the best window near it that reaches ``track_threshold`` and overlaps
         none of them (``tracked`` True), unless the face has been kept below the threshold
         ``max_tracked_frames`` times since it last reached it or has reached it in fewer than
@@ -205,25 +207,25 @@ def follow_faces(
     ----------
     frames : iterable of (H, W) grey, (H, W, 3) BGR or (H, W, 4) BGRA frames, in order, of one camera
     model : EigenfaceModel, optional
-        Default :func:`~tracking.face.eigenfaces.load_default`.
+        Default :func:`~tracking.face.detection.modelfile.load_default`.
     threshold : float, optional
-        Detection threshold; default the model's (:attr:`~tracking.face.eigenfaces.EigenfaceModel.threshold`).
+        Detection threshold; default the model's (:attr:`~tracking.face.detection.eigenfaces.EigenfaceModel.threshold`).
     track_threshold : float, optional
         Threshold for a face near one of the previous frame; default ``threshold -``
         :data:`TRACK_MARGIN`. Equal to ``threshold``: every frame on its own, as
-        :func:`~tracking.face.detect.detect` gives it.
+        :func:`~tracking.face.detection.detect.detect` gives it.
     max_tracked_frames, max_missed_frames, min_hits, centre_tol, size_tol
         See :func:`follow_step`.
     min_size, max_size, scale_step, nms_iou, angles
-        As :func:`~tracking.face.detect.detect`.
+        As :func:`~tracking.face.detection.detect.detect`.
     stride : {1, 2}, optional
-        As :func:`~tracking.face.detect.detect` (default 2). With 2, a frame with faces
+        As :func:`~tracking.face.detection.detect.detect` (default 2). With 2, a frame with faces
         followed is scanned on the grid at the threshold and, near each of them, every window
-        down to the track threshold (:func:`~tracking.face.detect.candidates`' ``near``); with 1
+        down to the track threshold (:func:`~tracking.face.detection.detect.candidates`' ``near``); with 1
         every window of the frame down to the track threshold. The windows near a face are the
         same either way.
     first_stage : LBPCascade, "auto" or None
-        Scan each frame with this cascade first, as :func:`~tracking.face.detect.detect` does
+        Scan each frame with this cascade first, as :func:`~tracking.face.detection.detect.detect` does
         (``"auto"``, the default: the shipped one for the model it was trained on, unless
         ``stride`` is given); near the faces followed every window is scored as with stride 2.
 
@@ -235,7 +237,7 @@ def follow_faces(
     ------
     InputError
         A model without a calibrated threshold and none given; a track threshold above the
-        threshold; and as :func:`~tracking.face.detect.detect` for a bad frame.
+        threshold; and as :func:`~tracking.face.detection.detect.detect` for a bad frame.
     """
     model = load_default() if model is None else model
     thr = model.threshold if threshold is None else float(threshold)

@@ -3,10 +3,10 @@
 Every ``h x w`` window of an image (or of a grid of step 2): correlations of the image and of its
 Laplacian with the eigenfaces, the mean faces, the nuisance basis and the mask give each window's
 face-space coordinates, residuals and contrast (:func:`window_stats`; by FFT for every window, by
-direct convolutions with torch on a grid; :mod:`tracking.face.eigenfaces` explains why that is
+direct convolutions with torch on a grid; :mod:`tracking.face.detection.eigenfaces` explains why that is
 exact), and so its score (:func:`score_map`). Chosen windows only (:func:`window_stats_at`): the
 windows gathered and their correlations computed as matrix products, the same numbers to float32
-rounding. :mod:`tracking.face.detect` builds the pyramid, the refinement and the detections on these.
+rounding. :mod:`tracking.face.detection.detect` builds the pyramid, the refinement and the detections on these.
 """
 
 from __future__ import annotations
@@ -17,7 +17,8 @@ import numpy as np
 import scipy.fft as sfft
 
 from capture.errors import InputError, ShapeError
-from tracking.face.eigenfaces import EigenfaceModel, as_grey, laplacian, tone
+from tracking.face.detection.eigenfaces import EigenfaceModel
+from tracking.face.detection.pixels import as_grey, laplacian, tone
 
 __all__ = ["window_stats", "window_stats_at", "score_map"]
 
@@ -95,7 +96,7 @@ def _torch_kernels(model: EigenfaceModel):
 def _torch_threads(n: int):
     """torch's intra-op threads set to ``n`` for a block, then back. One for the detector's small
     convolutions: torch's thread pool and numpy's around them fight over the cores otherwise
-    (measured on a 2-core machine, session 14: a 320 x 240 frame's stride-2 scan 0.5-0.6 s with
+    (measured on a 2-core machine, 2026-12-21: a 320 x 240 frame's stride-2 scan 0.5-0.6 s with
     torch's default two threads, 0.09 s with one)."""
     import torch
 
@@ -141,7 +142,7 @@ def window_stats(model: EigenfaceModel, image, *, stride: int = 1, backend: str 
     ----------
     model : EigenfaceModel
     image : (H, W) float grey values, H >= h, W >= w, finite (a model with a
-        :attr:`~tracking.face.eigenfaces.EigenfaceModel.log_offset` takes their :func:`tone` here)
+        :attr:`~tracking.face.detection.eigenfaces.EigenfaceModel.log_offset` takes their :func:`tone` here)
     stride : int
         Statistics of the windows whose top-left corner is on a grid of this step.
     backend : {"auto", "fft", "torch"}

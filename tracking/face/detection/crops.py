@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from capture.errors import InputError, ShapeError
-from tracking.face.pixels import as_crops, as_grey, ellipse_mask
+from tracking.face.detection.pixels import as_crops, as_grey, ellipse_mask
 
 __all__ = [
     "PATCH_SHAPE",
@@ -118,7 +118,7 @@ def crop_face(image, landmarks_px, patch_shape: tuple[int, int] = PATCH_SHAPE) -
 def crop_box(image, box, patch_shape: tuple[int, int] = PATCH_SHAPE) -> np.ndarray:
     """The window a detector sees at a box: the image shrunk by area averaging so the box is
     ``patch_shape``, then the nearest whole-pixel window (like a pyramid level of
-    :func:`tracking.face.detect.detect`, whose windows are axis-aligned: a rolled head stays rolled).
+    :func:`tracking.face.detection.detect.detect`, whose windows are axis-aligned: a rolled head stays rolled).
 
     Parameters
     ----------
@@ -155,7 +155,7 @@ def box_from_landmarks(landmarks_px, patch_shape: tuple[int, int] = PATCH_SHAPE)
 
     Returns
     -------
-    box : (4,) float64, (x, y, w, h) pixels, OpenCV ``Rect`` convention (see :mod:`tracking.face.detect`)
+    box : (4,) float64, (x, y, w, h) pixels, OpenCV ``Rect`` convention (see :mod:`tracking.face.detection.detect`)
     """
     A = crop_transform(landmarks_px, patch_shape)
     h, w = patch_shape

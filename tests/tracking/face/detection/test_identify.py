@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from capture.errors import InputError, ShapeError
-from tracking.face.identify import FaceGallery
-from tracking.face.train import lfw_training_faces
+from tracking.face.detection.identify import FaceGallery
+from tracking.face.detection.training_data import lfw_training_faces
 
 
 def people(n_people, n_views, seed, *, start=0):

@@ -1,8 +1,8 @@
 """Telling faces apart with eigenfaces: enrol people, then identify a face crop or reject it.
 
 :class:`FaceGallery` keeps the contrast-normalised crops of every enrolled name (normalised like
-the detector's crops, :func:`tracking.face.eigenfaces.normalise`, by default inside the face
-ellipse :func:`tracking.face.train.face_mask` so the background around a head does not count). A
+the detector's crops, :func:`tracking.face.detection.eigenfaces.normalise`, by default inside the face
+ellipse :func:`tracking.face.detection.train.face_mask` so the background around a head does not count). A
 crop to identify is normalised the same way and compared with every identity; the nearest wins
 unless it is farther than the rejection threshold, and then the face is unknown (``None``).
 
@@ -19,7 +19,7 @@ Distances (``metric``):
   each axis divided by the square root of its eigenvalue);
 - ``"euclidean"``: plain coordinates in that face space, what ``cv2.face.EigenFaceRecognizer`` uses.
 
-The ordinary face space is the given model's (:class:`~tracking.face.eigenfaces.EigenfaceModel`)
+The ordinary face space is the given model's (:class:`~tracking.face.detection.eigenfaces.EigenfaceModel`)
 or else fitted to the enrolled crops. A person is represented by the mean of their crops
 (``rule="mean"``) or by their nearest crop (``rule="nearest"``).
 
@@ -34,7 +34,7 @@ that 95 % of the enrolled crops exceed when their own person is removed (a stand
 strangers), so known faces keep the margin. On 12 rendered Candide identities
 (bench/bench_faces.py) the distance alone turned away 4 % of strangers and kept every known face
 it named rightly; with the ratio, 83 % at the same top-1 (0.99).
-Crops must be aligned like the detector's training crops (:func:`tracking.face.train.crop_face`);
+Crops must be aligned like the detector's training crops (:func:`tracking.face.detection.crops.crop_face`);
 other sizes are resized.
 """
 
@@ -45,7 +45,10 @@ import math
 import numpy as np
 
 from capture.errors import InputError, ShapeError
-from tracking.face.eigenfaces import EigenfaceModel, FaceSpace, as_crops, normalise
+from tracking.face.detection.crops import face_mask
+from tracking.face.detection.eigenfaces import EigenfaceModel
+from tracking.face.detection.facespace import FaceSpace
+from tracking.face.detection.pixels import as_crops, normalise
 
 __all__ = ["FaceGallery"]
 
@@ -122,8 +125,6 @@ class FaceGallery:
             if isinstance(mask, str):
                 if mask != "face":
                     raise InputError(f"mask: expected 'face', None or an (h, w) bool array, got {mask!r}")
-                from tracking.face.train import face_mask
-
                 self.mask = face_mask(self.patch_shape)
             else:
                 self.mask = None if mask is None else np.asarray(mask, bool)

@@ -3,8 +3,7 @@
 :func:`as_grey` and :func:`as_crops` convert images and crops (uint8 / 255, uint16 / 65535, float
 as given; colour is BGR or BGRA as OpenCV reads it); :func:`tone` is the optional log of the grey
 values; :func:`normalise` removes the brightness plane (or the mean) and scales to unit RMS inside
-a mask; :func:`laplacian` is the 5-point edge operator the Laplacian face space uses. Re-exported by
-:mod:`tracking.face.eigenfaces`.
+a mask; :func:`laplacian` is the 5-point edge operator the Laplacian face space uses.
 """
 
 from __future__ import annotations
