@@ -68,6 +68,7 @@ JOINT_LIMITS: dict[str, tuple[tuple[float, float], tuple[float, float], tuple[fl
 """Bounds on the Cayley vector (x, y, z) of joints' rotations relative to their parent; others +-tan(80 deg)."""
 
 _SEE_WEIGHT = {2: 0.6, 3: 0.85}
+_ANCHOR_FRAMES = 5  # frames without hips or shoulders are fitted this close to one with them
 
 
 @dataclass(frozen=True)
@@ -90,7 +91,8 @@ class FitOptions:
     scale_frames : int
         Frames used to estimate the bone lengths.
     min_keypoints : int
-        Fewest triangulated keypoints a frame needs to be fitted (with hips or shoulders among them).
+        Fewest triangulated keypoints a frame needs to be fitted; both hips or both shoulders among
+        them, or in a frame at most 5 frames away.
     max_residual_m : float
         A frame whose median keypoint residual after the fit exceeds this is untracked.
     max_iter : int
@@ -98,7 +100,8 @@ class FitOptions:
     """
 
     robust_m: float = 0.04
-    smooth: float = 1.0
+    smooth: float = 0.1
+    smooth_order: int = 2
     twist_prior: float = 2e-4
     hidden_prior: float = 2e-2
     spine_prior: float = 1e-2
@@ -327,12 +330,19 @@ def _smooth_weights(model: _Model) -> np.ndarray:
     return np.concatenate([np.ones(3), np.repeat((2.0 * np.minimum(ext, 0.6)) ** 2, 3)])
 
 
-def _smooth_hessian(ca, weights: np.ndarray, F: int, n_extra: int):
-    """Sparse Hessian (DM) of sum_v w_v sum_f (x[v, f+1] - 2 x[v, f] + x[v, f-1])^2 over z = vec(X), extras."""
+def _difference_matrix(F: int, order: int) -> np.ndarray:
+    """(F - order, F) finite differences of the given order (2: accelerations, 3: jerks)."""
+    coef = {1: (-1.0, 1.0), 2: (1.0, -2.0, 1.0), 3: (-1.0, 3.0, -3.0, 1.0)}[order]
+    D = np.zeros((max(F - order, 0), F))
+    for i in range(F - order):
+        D[i, i: i + order + 1] = coef
+    return D
+
+
+def _smooth_hessian(ca, weights: np.ndarray, D: np.ndarray, n_extra: int):
+    """Sparse Hessian (DM) of sum_v w_v |D x[v, :]|^2 over z = (vec(X), extras), X (nx, F)."""
     nx = len(weights)
-    D = np.zeros((F - 2, F))
-    for i in range(F - 2):
-        D[i, i: i + 3] = (1.0, -2.0, 1.0)
+    F = D.shape[1]
     A = 2.0 * D.T @ D  # (F, F), banded
     fi, gi = np.nonzero(A)
     rows = (fi[:, None] * nx + np.arange(nx)[None]).ravel()
@@ -367,12 +377,12 @@ def _solver(model: _Model, opts: FitOptions, F: int, free_scales: bool, smooth: 
     args = (X, Bp, ca.repmat(S, 1, F), Pp, Wp)  # map() takes frames side by side
     cost = ca.sum2(fcost.map(F)(*args))
     Hs = None
-    if smooth and F >= 3:
+    if smooth and F > opts.smooth_order:
         w = opts.smooth * _smooth_weights(model)
-        def acc(M):
-            return M[:, 2:] - 2 * M[:, 1:-1] + M[:, :-2]
-        cost += ca.sum1(ca.sum2(acc(X) ** 2 * ca.repmat(ca.DM(w), 1, F - 2)))
-        Hs = _smooth_hessian(ca, w, F, nz - nx * F)
+        D = _difference_matrix(F, opts.smooth_order)
+        dX = X @ ca.DM(D.T)  # (nx, F - order): finite differences of every pose variable over frames
+        cost += ca.sum1(ca.sum2(dX ** 2 * ca.repmat(ca.DM(w), 1, D.shape[0])))
+        Hs = _smooth_hessian(ca, w, D, nz - nx * F)
     if free_scales:
         # groups no keypoint pair measures follow the measured ones (anthropometric proportions)
         M = np.eye(G) - 1.0 / G
@@ -498,14 +508,19 @@ def fit_keypoints(points_world, n_views, confidence, layout: KeypointLayout, *, 
     anchors = [layout.index(n) for n in ("LHip", "RHip", "LShoulder", "RShoulder", "left_hip", "right_hip",
                                           "left_shoulder", "right_shoulder") if n in layout.names]
     pairs_ok = (have[:, anchors[0]] & have[:, anchors[1]]) | (have[:, anchors[2]] & have[:, anchors[3]])
-    usable = (have.sum(axis=1) >= opts.min_keypoints) & pairs_ok
+    enough = have.sum(axis=1) >= opts.min_keypoints
+    anchored = np.flatnonzero(enough & pairs_ok)
+    # a frame without both hips or both shoulders is fitted when a frame with them is near: its
+    # orientation then starts from that frame's and the smoothness carries it
+    near = np.abs(np.arange(F)[:, None] - anchored[None]).min(axis=1) if anchored.size else np.full(F, F)
+    usable = enough & (near <= _ANCHOR_FRAMES)
     info: dict = {"frames": F, "usable_frames": int(usable.sum()), "windows": []}
     nan_motion = Motion(sk, fps, np.full((F, 3), np.nan), np.full((F, sk.n_joints, 4), np.nan))
     if usable.sum() == 0:
         info["reason"] = f"no frame has {opts.min_keypoints} triangulated keypoints with both hips or both shoulders"
         return KeypointFit(nan_motion, np.zeros(F, bool), np.zeros(F), np.full((F, K), np.nan),
                            {g: float("nan") for g in model.groups}, info)
-    base = _base_orientations(pts, layout, usable)
+    base = _base_orientations(pts, layout, enough & pairs_ok)
     # 1. bone lengths from the best-seen frames (spread over the take)
     t0 = time.perf_counter()
     cand = np.flatnonzero(usable)
@@ -544,8 +559,9 @@ def fit_keypoints(points_world, n_views, confidence, layout: KeypointLayout, *, 
     ok = np.isfinite(X).all(axis=1)
     kp, jp = model.numeric(np.nan_to_num(X), base, scales)
     res = np.where(have, np.linalg.norm(kp - np.nan_to_num(pts), axis=-1), np.nan)
-    with np.errstate(invalid="ignore"):
-        med = np.nanmedian(np.where(have, res, np.nan), axis=1) if have.any() else np.full(F, np.nan)
+    med = np.full(F, np.nan)
+    rows = have.any(axis=1)
+    med[rows] = np.nanmedian(np.where(have[rows], res[rows], np.nan), axis=1)
     tracked = ok & usable & (np.nan_to_num(med, nan=np.inf) <= opts.max_residual_m)
     confidence_f = np.where(tracked, have.sum(axis=1) / K * np.exp(-np.nan_to_num(med) / 0.03), 0.0)
     Rl = _cayley_np(np.nan_to_num(X[:, 3:]).reshape(F, sk.n_joints, 3))

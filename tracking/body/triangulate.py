@@ -90,9 +90,12 @@ def _gauss_newton(R, t, f, X, xy, w):
         J = (R[:, None, :2, :] - u[..., None] * R[:, None, 2:3, :]) / zs[..., None, None]  # (C, N, 2, 3)
         J = J * f[:, None, :, None] * np.where(ok, w, 0.0)[..., None, None]
         r = r * np.where(ok, w, 0.0)[..., None]
-        H = np.einsum("cnai,cnaj->nij", J, J) + 1e-12 * np.eye(3)
+        H = np.einsum("cnai,cnaj->nij", J, J)
         g = np.einsum("cnai,cna->ni", J, r)
-        step = np.linalg.solve(H, g[..., None])[..., 0]
+        good = np.isfinite(H).all(axis=(1, 2)) & np.isfinite(g).all(axis=1) & np.isfinite(X).all(axis=1)
+        H = H[good] + (1e-9 * np.trace(H[good], axis1=1, axis2=2) + 1e-12)[:, None, None] * np.eye(3)
+        step = np.zeros_like(X)
+        step[good] = np.linalg.solve(H, g[good][..., None])[..., 0]
         X = X - np.where(np.isfinite(step), step, 0.0)
     return X
 
