@@ -31,7 +31,7 @@ __all__ = ["Triangulation", "triangulate", "default_threshold_px", "THRESHOLD_FR
 THRESHOLD_FRACTION = 0.015
 """Default inlier threshold: this fraction of the image diagonal (12 px at 640x480, 33 px at 1088x1920)."""
 
-_GN_ITERATIONS = 3
+_GN_ITERATIONS = 2
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,40 +58,50 @@ def default_threshold_px(rig: Rig) -> float:
 
 
 def _dlt(P, xy, w):
-    """Weighted DLT. P (C, 3, 4); xy (C, N, 2) normalised; w (C, N) weights (0 = unused). -> (N, 3)."""
+    """Weighted linear triangulation. P (C, 3, 4); xy (C, N, 2) normalised; w (C, N) (0 = unused) -> (N, 3).
+
+    The DLT rows ``x P3 - P1``, ``y P3 - P2`` with the point's last coordinate 1, solved by the
+    3 x 3 normal equations (points are at finite distance: no need for the homogeneous SVD).
+    """
+    xy = np.nan_to_num(xy)
     rows = np.concatenate([xy[..., :1] * P[:, None, 2] - P[:, None, 0], xy[..., 1:] * P[:, None, 2] - P[:, None, 1]], axis=0)
-    rows = rows * np.concatenate([w, w], axis=0)[..., None]  # (2C, N, 4)
-    A = np.moveaxis(rows, 0, 1)  # (N, 2C, 4)
-    _, _, vt = np.linalg.svd(np.nan_to_num(A), full_matrices=False)
-    X = vt[:, -1]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return X[:, :3] / X[:, 3:]
+    ww = np.concatenate([w, w], axis=0)[..., None] ** 2  # (2C, N, 1)
+    A, b = rows[..., :3], -rows[..., 3]
+    M = np.einsum("rni,rnj->nij", A * ww, A)
+    v = np.einsum("rni,rn->ni", A * ww, b)
+    X = np.full(v.shape, np.nan)
+    ok = np.abs(np.linalg.det(M)) > 1e-18
+    X[ok] = np.linalg.solve(M[ok], v[ok][..., None])[..., 0]
+    return X
 
 
 def _reproject(R, t, f, X, xy):
     """Pixel-scaled error of X (N, 3) in every camera. -> err (C, N), depth (C, N)."""
-    Xc = np.einsum("cij,nj->cni", R, X) + t[:, None]
-    z = Xc[..., 2]
+    Xc = R @ X.T + t[:, :, None]  # (C, 3, N)
+    z = Xc[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
-        e = (Xc[..., :2] / z[..., None] - xy) * f[:, None, :]
-    return np.hypot(e[..., 0], e[..., 1]), z
+        ex = (Xc[:, 0] / z - xy[..., 0]) * f[:, :1]
+        ey = (Xc[:, 1] / z - xy[..., 1]) * f[:, 1:]
+    return np.hypot(ex, ey), z
 
 
 def _gauss_newton(R, t, f, X, xy, w):
     """A few Gauss-Newton steps on the weighted pixel-scaled reprojection error. X (N, 3)."""
+    xy = np.nan_to_num(xy)
     for _ in range(_GN_ITERATIONS):
-        Xc = np.einsum("cij,nj->cni", R, X) + t[:, None]
-        z = Xc[..., 2]
+        Xc = R @ X.T + t[:, :, None]  # (C, 3, N)
+        z = Xc[:, 2]
         ok = (w > 0) & (z > 1e-6)
-        zs = np.where(ok, z, 1.0)
-        u = Xc[..., :2] / zs[..., None]
-        r = np.where(ok[..., None], (u - np.nan_to_num(xy)) * f[:, None, :], 0.0)  # (C, N, 2)
-        # d u / d X = (1/z) [I2 | -u] R
-        J = (R[:, None, :2, :] - u[..., None] * R[:, None, 2:3, :]) / zs[..., None, None]  # (C, N, 2, 3)
-        J = J * f[:, None, :, None] * np.where(ok, w, 0.0)[..., None, None]
-        r = r * np.where(ok, w, 0.0)[..., None]
-        H = np.einsum("cnai,cnaj->nij", J, J)
-        g = np.einsum("cnai,cna->ni", J, r)
+        ww = np.where(ok, w, 0.0)
+        iz = 1.0 / np.where(ok, z, 1.0)
+        u, v = Xc[:, 0] * iz, Xc[:, 1] * iz
+        # d(u, v)/dX = (1/z) ([R0; R1] - (u, v) R2), scaled by the focal lengths and the weight
+        Ju = (R[:, None, 0, :] - u[..., None] * R[:, None, 2, :]) * (iz * f[:, :1] * ww)[..., None]  # (C, N, 3)
+        Jv = (R[:, None, 1, :] - v[..., None] * R[:, None, 2, :]) * (iz * f[:, 1:] * ww)[..., None]
+        ru = (u - xy[..., 0]) * f[:, :1] * ww
+        rv = (v - xy[..., 1]) * f[:, 1:] * ww
+        H = (Ju[..., :, None] * Ju[..., None, :] + Jv[..., :, None] * Jv[..., None, :]).sum(axis=0)  # (N, 3, 3)
+        g = (Ju * ru[..., None] + Jv * rv[..., None]).sum(axis=0)
         good = np.isfinite(H).all(axis=(1, 2)) & np.isfinite(g).all(axis=1) & np.isfinite(X).all(axis=1)
         H = H[good] + (1e-9 * np.trace(H[good], axis1=1, axis2=2) + 1e-12)[:, None, None] * np.eye(3)
         step = np.zeros_like(X)
@@ -152,26 +162,32 @@ def triangulate(rig: Rig, pixels, confidence=None, *, threshold_px: float | None
     inl = np.zeros((C, N), bool)
     if cand.size:
         xs, ws, ss = xy[:, cand], w[:, cand], seen[:, cand]
+        use = ss
         if ransac and C > 2:
-            best_n = np.zeros(cand.size, np.int64)
-            best_e = np.full(cand.size, np.inf)
-            best_in = np.zeros((C, cand.size), bool)
-            for a, b in combinations(range(C), 2):
-                both = ss[a] & ss[b]
-                if not both.any():
-                    continue
-                Xh = _dlt(P[[a, b]], xs[[a, b]], np.where(both, 1.0, 0.0)[None].repeat(2, 0))
-                err, z = _reproject(R, t, f, Xh, xs)
-                ok = ss & (err < thr) & (z > 0)
-                n = ok.sum(axis=0)
-                e = np.where(ok, err, 0.0).sum(axis=0)
-                better = both & ((n > best_n) | ((n == best_n) & (e < best_e)))
-                best_n = np.where(better, n, best_n)
-                best_e = np.where(better, e, best_e)
-                best_in[:, better] = ok[:, better]
-            use = best_in
-        else:
-            use = ss
+            # points every view of which agrees with the all-view fit need no hypotheses
+            X0 = _dlt(P, xs, ws)
+            err0, z0 = _reproject(R, t, f, X0, xs)
+            doubt = np.flatnonzero(((ss & ~((err0 < thr) & (z0 > 0))).any(axis=0)) & (ss.sum(axis=0) >= 3))
+            if doubt.size:
+                sd, xd = ss[:, doubt], xs[:, doubt]
+                best_n = np.zeros(doubt.size, np.int64)
+                best_e = np.full(doubt.size, np.inf)
+                best_in = sd.copy()
+                for a, b in combinations(range(C), 2):
+                    both = sd[a] & sd[b]
+                    if not both.any():
+                        continue
+                    Xh = _dlt(P[[a, b]], xd[[a, b]], np.where(both, 1.0, 0.0)[None].repeat(2, 0))
+                    err, z = _reproject(R, t, f, Xh, xd)
+                    ok = sd & (err < thr) & (z > 0)
+                    n = ok.sum(axis=0)
+                    e = np.where(ok, err, 0.0).sum(axis=0)
+                    better = both & ((n > best_n) | ((n == best_n) & (e < best_e)))
+                    best_n = np.where(better, n, best_n)
+                    best_e = np.where(better, e, best_e)
+                    best_in[:, better] = ok[:, better]
+                use = ss.copy()
+                use[:, doubt] = best_in
         for _ in range(2):  # refit on the inliers, gate, refit on what is left
             Xr = _dlt(P, xs, np.where(use, ws, 0.0))
             Xr = _gauss_newton(R, t, f, Xr, xs, np.where(use, ws, 0.0))
