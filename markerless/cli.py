@@ -90,6 +90,19 @@ def cli(ctx: click.Context, verbose: int, quiet: int) -> None:
 @click.option("--board", metavar="SPEC", help="chessboard:COLSxROWS:SQUARE (inner corners) or charuco:COLSxROWS:SQUARE:MARKER:DICT[:legacy][:inverted] (squares); sizes in metres (or any unit: the rig is then in that unit).")
 @click.option("--camera", "cameras", nargs=2, multiple=True, metavar="NAME PATH", help="A camera and its board video or image glob (quote globs); repeat per camera, the first is the reference.")
 @click.option("--take", "take", type=click.Path(exists=True, file_okay=False), help="Calibrate from TAKE/calib/<camera>.* with the board of TAKE/take.json.")
+@click.option("--import", "import_path", type=click.Path(exists=True, dir_okay=False), metavar="FILE",
+              help="Convert a rig calibrated elsewhere instead: a Qualisys .qca.txt, a caliscope camera_array.toml "
+                   "(or config.toml), an anipose or Pose2Sim calibration TOML, or a rig.json. The world is turned "
+                   "Y up and scaled to metres; -o OUT.toml writes the anipose / Pose2Sim TOML (Z up, metres) instead "
+                   "of rig.json.")
+@click.option("--up", type=click.Choice(["x", "-x", "y", "-y", "z", "-z", "auto"]),
+              help="--import: the source world's up axis (default: the format's, Z for Qualisys, caliscope and "
+                   "Pose2Sim, Y for rig.json; auto: where the cameras' image-up directions agree).")
+@click.option("--units", type=click.Choice(["m", "cm", "mm", "auto"]),
+              help="--import of a TOML: its length unit (default auto: mm when the cameras stand over 30 units "
+                   "apart, else m; anipose writes its board's unit).")
+@click.option("--videos", type=click.Path(exists=True, file_okay=False), metavar="DIR",
+              help="--import: compare each camera's calibrated image size with DIR/<camera>.* (reported, not changed).")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="rig.json to write (.cameramodel files and an OpenCV YAML go beside it).")
 @click.option("--model", default="opencv8", show_default=True, type=click.Choice(["opencv4", "opencv5", "opencv8", "opencv12", "splined"]), help="Lens model.")
 @click.option("--world-from-board", type=click.IntRange(min=0), metavar="FRAME", help="Put the world frame on the board of this frame (e.g. lying on the floor) instead of camera 0.")
@@ -97,7 +110,8 @@ def cli(ctx: click.Context, verbose: int, quiet: int) -> None:
 @click.option("--intrinsics", type=click.Path(exists=True, dir_okay=False), help="Known intrinsics (rig.json or OpenCV YAML) to hold fixed for cameras of the same name.")
 @click.option("--report", type=click.Path(file_okay=False), metavar="DIR", help="Write residual, coverage and uncertainty plots (PNG) here.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
-def calibrate(board, cameras, take, output, model, world_from_board, every, intrinsics, report, as_json) -> None:
+def calibrate(board, cameras, take, import_path, up, units, videos, output, model, world_from_board, every, intrinsics,
+              report, as_json) -> None:
     """Calibrate one or more cameras from board images or videos.
 
     Corners are detected with OpenCV, each camera is seeded with cv2.calibrateCamera and all
@@ -109,9 +123,35 @@ def calibrate(board, cameras, take, output, model, world_from_board, every, intr
       markerless calibrate --board chessboard:9x6:0.025 \\
           --camera left 'calib/left*.jpg' --camera right 'calib/right*.jpg' -o rig.json
       markerless calibrate --take TAKE -o rig.json --report report/
+      markerless calibrate --import Calib.qca.txt -o rig.json --videos videos/
+      markerless calibrate --import rig.json -o calibration.toml    # for anipose / Pose2Sim
     """
     from capture.errors import InputError
 
+    if import_path:
+        if take or cameras or board:
+            raise InputError("--import converts a finished calibration: leave out --take, --camera and --board")
+        from markerless.calibrate_import_app import run as run_import
+
+        summary = run_import(import_path, output, up=up, units=units, videos=videos)
+        if as_json:
+            _print_result(summary, True)
+            return
+        click.echo(f"{summary['source']}: {summary['format']}, world {summary['up']} up, {summary['units']}")
+        for cam in summary["cameras"]:
+            click.echo(f"{cam['name']}: {cam['image_size'][0]}x{cam['image_size'][1]} {cam['model']}, centre "
+                       f"{', '.join(f'{v:.3f}' for v in cam['centre_m'])} m, {cam['distance_m']:.2f} m from the volume, "
+                       f"axis passes {cam['axis_miss_m']:.2f} m from it, image up {cam['up_tilt_deg']:.0f} deg from world up")
+        for s in summary["skipped"]:
+            click.echo(f"left out {s['name']}: {s['reason']}")
+        for v in summary.get("video_sizes", []):
+            click.echo(f"{v['name']}: {v['note']}" + ("" if v["match"] else " (the tracker must account for it)"))
+        for w in summary["warnings"]:
+            click.echo(f"warning: {w}", err=True)
+        click.echo(f"wrote {summary['output']} ({summary['output_world']})")
+        return
+    if up or units or videos:
+        raise InputError("--up, --units and --videos go with --import")
     if take and cameras:
         raise InputError("give either --take or --camera NAME PATH ..., not both")
     if take:
@@ -228,7 +268,7 @@ def detect() -> None:
               help="Videos: every frame on its own. By default a face found in two frames is kept in the next "
                    "ones (up to 20 frames after it last reached the threshold, and through a frame where it is "
                    "not seen) while a window near it scores above a lower threshold "
-                   "(tracking.face.follow.TRACK_MARGIN under it); such detections are marked tracked.")
+                   "(tracking.face.detection.follow.TRACK_MARGIN under it); such detections are marked tracked.")
 def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, frame_step, max_frames, scan,
                  every_window, no_track) -> None:
     """Find faces in images or videos with the eigenface detector.
@@ -242,17 +282,17 @@ def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, fr
     files or videos (every frame, or every N-th); in a video a face is followed from frame to
     frame through frames where it scores low (turned away, in shadow) unless --no-track.
     """
-    from tracking.face.detect_files import iter_detect_files
-    from tracking.face.eigenfaces import EigenfaceModel, load_default
+    from tracking.face.detection.detect_files import iter_detect_files
+    from tracking.face.detection.modelfile import load_default, load_model
 
-    model = EigenfaceModel.load(model_path) if model_path else load_default()
+    model = load_model(model_path) if model_path else load_default()
     if every_window:
         scan = "every-window"
     kwargs = {"min_size": min_size, "max_size": max_size, "threshold": threshold}
     kwargs.update({"first-stage": {}, "grid": {"stride": 2}, "every-window": {"stride": 1}}[scan])
     if scan == "first-stage" and model_path:
-        from tracking.face.cascade import first_stage_path, load_cascade
-        from tracking.face.staged import trained_for
+        from tracking.face.detection.cascadefile import first_stage_path, load_cascade
+        from tracking.face.detection.staged import trained_for
 
         fs_path = first_stage_path(model_path)
         if fs_path.is_file():
@@ -282,7 +322,7 @@ def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, fr
 
 @cli.command("train-eigenfaces", context_settings=CONTEXT)
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=str),
-              help="Where to write the model (default: the shipped tracking/face/data/eigenfaces_default.npz).")
+              help="Where to write the model (default: the shipped tracking/face/detection/data/eigenfaces_default.npz).")
 @click.option("--candide", "n_candide", type=click.IntRange(min=0), default=1200, show_default=True,
               help="Rendered Candide-3 training faces.")
 @click.option("--identities", "n_identities", type=click.IntRange(min=1), default=1200, show_default=True,
@@ -306,7 +346,7 @@ def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, fr
               help="Laplacian (edge) eigenfaces kept; 0 for none.")
 @click.option("--no-verifier", is_flag=True,
               help="Leave out the score's second stage (a small network re-scoring the windows the linear score "
-                   "passes; see tracking/face/verifier.py).")
+                   "passes; see tracking/face/detection/verifier.py).")
 @click.option("--first-stage/--no-first-stage", "first_stage", default=True, show_default=True,
               help="Also train the model's first-stage cascade (an MB-LBP cascade distilled from the model, which "
                    "detection scans with first), written beside the model as <name>_first_stage.xml (about 20 "
@@ -332,14 +372,14 @@ def train_eigenfaces(output, n_candide, n_identities, n_takes, n_dark_takes, n_c
     """
     from markerless.faces_training import train_default_model
     from markerless.first_stage_training import train_first_stage
-    from tracking.face.cascade import first_stage_path
-    from tracking.face.eigenfaces import DEFAULT_MODEL_PATH, EigenfaceModel
+    from tracking.face.detection.cascadefile import first_stage_path
+    from tracking.face.detection.modelfile import DEFAULT_MODEL_PATH, load_model
 
     model_path = DEFAULT_MODEL_PATH if output is None else output
     say = (lambda m: None) if as_json else (lambda m: click.echo(m, err=True))
     if first_stage_only:
         say(f"training the first stage of {model_path} (about 20 minutes) ...")
-        fs = train_first_stage(first_stage_path(model_path), EigenfaceModel.load(model_path), seed=seed, progress=say)
+        fs = train_first_stage(first_stage_path(model_path), load_model(model_path), seed=seed, progress=say)
         if as_json:
             click.echo(json.dumps(fs, indent=1))
         else:
@@ -353,7 +393,7 @@ def train_eigenfaces(output, n_candide, n_identities, n_takes, n_dark_takes, n_c
                                   verifier=not no_verifier)
     if first_stage:
         say("training the first-stage cascade (about 20 minutes) ...")
-        summary["first_stage"] = train_first_stage(first_stage_path(summary["path"]), EigenfaceModel.load(summary["path"]),
+        summary["first_stage"] = train_first_stage(first_stage_path(summary["path"]), load_model(summary["path"]),
                                                    seed=seed, progress=say)
     if as_json:
         click.echo(json.dumps(summary, indent=1))
