@@ -22,7 +22,6 @@ log = logging.getLogger("markerless")
 _PLANNED = {
     "calibrate": "calibration (issue 4)",
     "track face": "the face tracker",
-    "track body": "the body tracker",
     "retarget": "retargeting and glTF (issue 6)",
     "run": "the pipeline",
     "batch": "the batch runner",
@@ -419,11 +418,43 @@ def track_face(args) -> None:
     _not_built("track face")
 
 
-@track.command("body", context_settings={"ignore_unknown_options": True})
-@click.argument("args", nargs=-1, type=click.UNPROCESSED)
-def track_body(args) -> None:
-    """Fit the skeleton to all cameras' silhouettes: TAKE --rig rig.json -o body.json."""
-    _not_built("track body")
+@track.command("body", context_settings=CONTEXT)
+@click.argument("take", type=click.Path(exists=True, file_okay=False))
+@click.option("--rig", "rig_path", required=True, type=click.Path(exists=True, dir_okay=False), help="rig.json of the take's cameras (markerless calibrate).")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="body.json to write (markerless.body v1, the default skeleton with the fitted bone lengths).")
+@click.option("--keypoints", type=click.Path(exists=True, file_okay=False), metavar="DIR", help="2D keypoints per camera (OpenPose JSON folders or COCO-17 files) to fit instead of silhouettes.")
+@click.option("--start", type=click.IntRange(min=0), default=0, show_default=True, help="First take frame.")
+@click.option("--end", type=click.IntRange(min=1), help="Take frame to stop before (default: the end).")
+@click.option("--overlay", type=click.Path(file_okay=False), metavar="DIR", help="Write DIR/<camera>_overlay.mp4 with the fitted skeleton drawn.")
+@click.option("--masks", type=click.Path(file_okay=False), metavar="DIR", help="Write DIR/<camera>_mask.mp4, the foreground masks the fit used.")
+@click.option("--foreground", type=click.Choice(["mode", "mog2"]), default="mode", show_default=True, help="Background model: the per-pixel mode of frames over the take (refined without the fitted body), or OpenCV's adaptive MOG2.")
+@click.option("--clean-plate", "clean_plates", multiple=True, metavar="CAMERA=PATH", help="A video or image of the empty scene for a camera (repeat per camera).")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+@click.pass_context
+def track_body(ctx, take, rig_path, output, keypoints, start, end, overlay, masks, foreground, clean_plates, as_json) -> None:
+    """Fit the skeleton to every camera's silhouette: TAKE --rig rig.json -o body.json.
+
+    No learned weights: per camera, a background model from the take separates the person;
+    the visual hull of the first frames finds them and a body of capsules is fitted to all
+    silhouettes (front/back decided over the first frames), its bone lengths estimated over the
+    first frames, then tracked frame by frame. Frames where the fitted body does not explain
+    the silhouettes are written with "tracked": false. With --keypoints, 2D keypoints from any
+    detector are triangulated and fitted instead.
+    """
+    from markerless.track_body_app import parse_clean_plates, run as run_track_body
+
+    quiet = ctx.obj.get("quiet", 0) if ctx.obj else 0
+    summary = run_track_body(take, rig_path, output, keypoints=keypoints, start=start, end=end, overlay=overlay,
+                             masks=masks, foreground=foreground, clean_plates=parse_clean_plates(clean_plates),
+                             progress=not quiet and not as_json and sys.stderr.isatty())
+    if as_json:
+        _print_result(summary, True)
+        return
+    for w in summary["warnings"]:
+        click.echo(f"warning: {w}", err=True)
+    if not quiet:
+        click.echo(f"wrote {summary['output']}: {summary['tracked']} of {summary['frames']} frames tracked "
+                   f"(mean confidence {summary['mean_confidence']:.2f}), height {summary['height_m']} m")
 
 
 # --------------------------------------------------------------------------- output

@@ -233,7 +233,7 @@ class SilhouetteTracker:
             return
         g = self.guide.get(fr.t)
         if g is not None and np.all(np.isfinite(g)) and self.state != "decide":
-            self._guided_step(fr, np.asarray(g, dtype=np.float64))
+            self._guided_step(fr)
         elif self.state == "search":
             self._search(fr)
         elif self.state == "decide":
