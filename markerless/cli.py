@@ -22,7 +22,6 @@ log = logging.getLogger("markerless")
 _PLANNED = {
     "calibrate": "calibration (issue 4)",
     "track face": "the face tracker",
-    "track body": "the body tracker",
     "retarget": "retargeting and glTF (issue 6)",
     "run": "the pipeline",
     "batch": "the batch runner",
@@ -90,6 +89,19 @@ def cli(ctx: click.Context, verbose: int, quiet: int) -> None:
 @click.option("--board", metavar="SPEC", help="chessboard:COLSxROWS:SQUARE (inner corners) or charuco:COLSxROWS:SQUARE:MARKER:DICT[:legacy][:inverted] (squares); sizes in metres (or any unit: the rig is then in that unit).")
 @click.option("--camera", "cameras", nargs=2, multiple=True, metavar="NAME PATH", help="A camera and its board video or image glob (quote globs); repeat per camera, the first is the reference.")
 @click.option("--take", "take", type=click.Path(exists=True, file_okay=False), help="Calibrate from TAKE/calib/<camera>.* with the board of TAKE/take.json.")
+@click.option("--import", "import_path", type=click.Path(exists=True, dir_okay=False), metavar="FILE",
+              help="Convert a rig calibrated elsewhere instead: a Qualisys .qca.txt, a caliscope camera_array.toml "
+                   "(or config.toml), an anipose or Pose2Sim calibration TOML, or a rig.json. The world is turned "
+                   "Y up and scaled to metres; -o OUT.toml writes the anipose / Pose2Sim TOML (Z up, metres) instead "
+                   "of rig.json.")
+@click.option("--up", type=click.Choice(["x", "-x", "y", "-y", "z", "-z", "auto"]),
+              help="--import: the source world's up axis (default: the format's, Z for Qualisys, caliscope and "
+                   "Pose2Sim, Y for rig.json; auto: where the cameras' image-up directions agree).")
+@click.option("--units", type=click.Choice(["m", "cm", "mm", "auto"]),
+              help="--import of a TOML: its length unit (default auto: mm when the cameras stand over 30 units "
+                   "apart, else m; anipose writes its board's unit).")
+@click.option("--videos", type=click.Path(exists=True, file_okay=False), metavar="DIR",
+              help="--import: compare each camera's calibrated image size with DIR/<camera>.* (reported, not changed).")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="rig.json to write (.cameramodel files and an OpenCV YAML go beside it).")
 @click.option("--model", default="opencv8", show_default=True, type=click.Choice(["opencv4", "opencv5", "opencv8", "opencv12", "splined"]), help="Lens model.")
 @click.option("--world-from-board", type=click.IntRange(min=0), metavar="FRAME", help="Put the world frame on the board of this frame (e.g. lying on the floor) instead of camera 0.")
@@ -97,7 +109,8 @@ def cli(ctx: click.Context, verbose: int, quiet: int) -> None:
 @click.option("--intrinsics", type=click.Path(exists=True, dir_okay=False), help="Known intrinsics (rig.json or OpenCV YAML) to hold fixed for cameras of the same name.")
 @click.option("--report", type=click.Path(file_okay=False), metavar="DIR", help="Write residual, coverage and uncertainty plots (PNG) here.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
-def calibrate(board, cameras, take, output, model, world_from_board, every, intrinsics, report, as_json) -> None:
+def calibrate(board, cameras, take, import_path, up, units, videos, output, model, world_from_board, every, intrinsics,
+              report, as_json) -> None:
     """Calibrate one or more cameras from board images or videos.
 
     Corners are detected with OpenCV, each camera is seeded with cv2.calibrateCamera and all
@@ -109,9 +122,35 @@ def calibrate(board, cameras, take, output, model, world_from_board, every, intr
       markerless calibrate --board chessboard:9x6:0.025 \\
           --camera left 'calib/left*.jpg' --camera right 'calib/right*.jpg' -o rig.json
       markerless calibrate --take TAKE -o rig.json --report report/
+      markerless calibrate --import Calib.qca.txt -o rig.json --videos videos/
+      markerless calibrate --import rig.json -o calibration.toml    # for anipose / Pose2Sim
     """
     from capture.errors import InputError
 
+    if import_path:
+        if take or cameras or board:
+            raise InputError("--import converts a finished calibration: leave out --take, --camera and --board")
+        from markerless.calibrate_import_app import run as run_import
+
+        summary = run_import(import_path, output, up=up, units=units, videos=videos)
+        if as_json:
+            _print_result(summary, True)
+            return
+        click.echo(f"{summary['source']}: {summary['format']}, world {summary['up']} up, {summary['units']}")
+        for cam in summary["cameras"]:
+            click.echo(f"{cam['name']}: {cam['image_size'][0]}x{cam['image_size'][1]} {cam['model']}, centre "
+                       f"{', '.join(f'{v:.3f}' for v in cam['centre_m'])} m, {cam['distance_m']:.2f} m from the volume, "
+                       f"axis passes {cam['axis_miss_m']:.2f} m from it, image up {cam['up_tilt_deg']:.0f} deg from world up")
+        for s in summary["skipped"]:
+            click.echo(f"left out {s['name']}: {s['reason']}")
+        for v in summary.get("video_sizes", []):
+            click.echo(f"{v['name']}: {v['note']}" + ("" if v["match"] else " (the tracker must account for it)"))
+        for w in summary["warnings"]:
+            click.echo(f"warning: {w}", err=True)
+        click.echo(f"wrote {summary['output']} ({summary['output_world']})")
+        return
+    if up or units or videos:
+        raise InputError("--up, --units and --videos go with --import")
     if take and cameras:
         raise InputError("give either --take or --camera NAME PATH ..., not both")
     if take:
@@ -228,7 +267,7 @@ def detect() -> None:
               help="Videos: every frame on its own. By default a face found in two frames is kept in the next "
                    "ones (up to 20 frames after it last reached the threshold, and through a frame where it is "
                    "not seen) while a window near it scores above a lower threshold "
-                   "(tracking.face.follow.TRACK_MARGIN under it); such detections are marked tracked.")
+                   "(tracking.face.detection.follow.TRACK_MARGIN under it); such detections are marked tracked.")
 def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, frame_step, max_frames, scan,
                  every_window, no_track) -> None:
     """Find faces in images or videos with the eigenface detector.
@@ -242,17 +281,17 @@ def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, fr
     files or videos (every frame, or every N-th); in a video a face is followed from frame to
     frame through frames where it scores low (turned away, in shadow) unless --no-track.
     """
-    from tracking.face.detect_files import iter_detect_files
-    from tracking.face.eigenfaces import EigenfaceModel, load_default
+    from tracking.face.detection.detect_files import iter_detect_files
+    from tracking.face.detection.modelfile import load_default, load_model
 
-    model = EigenfaceModel.load(model_path) if model_path else load_default()
+    model = load_model(model_path) if model_path else load_default()
     if every_window:
         scan = "every-window"
     kwargs = {"min_size": min_size, "max_size": max_size, "threshold": threshold}
     kwargs.update({"first-stage": {}, "grid": {"stride": 2}, "every-window": {"stride": 1}}[scan])
     if scan == "first-stage" and model_path:
-        from tracking.face.cascade import first_stage_path, load_cascade
-        from tracking.face.staged import trained_for
+        from tracking.face.detection.cascadefile import first_stage_path, load_cascade
+        from tracking.face.detection.staged import trained_for
 
         fs_path = first_stage_path(model_path)
         if fs_path.is_file():
@@ -282,7 +321,7 @@ def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, fr
 
 @cli.command("train-eigenfaces", context_settings=CONTEXT)
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=str),
-              help="Where to write the model (default: the shipped tracking/face/data/eigenfaces_default.npz).")
+              help="Where to write the model (default: the shipped tracking/face/detection/data/eigenfaces_default.npz).")
 @click.option("--candide", "n_candide", type=click.IntRange(min=0), default=1200, show_default=True,
               help="Rendered Candide-3 training faces.")
 @click.option("--identities", "n_identities", type=click.IntRange(min=1), default=1200, show_default=True,
@@ -306,7 +345,7 @@ def detect_faces(sources, as_json, model_path, min_size, max_size, threshold, fr
               help="Laplacian (edge) eigenfaces kept; 0 for none.")
 @click.option("--no-verifier", is_flag=True,
               help="Leave out the score's second stage (a small network re-scoring the windows the linear score "
-                   "passes; see tracking/face/verifier.py).")
+                   "passes; see tracking/face/detection/verifier.py).")
 @click.option("--first-stage/--no-first-stage", "first_stage", default=True, show_default=True,
               help="Also train the model's first-stage cascade (an MB-LBP cascade distilled from the model, which "
                    "detection scans with first), written beside the model as <name>_first_stage.xml (about 20 "
@@ -332,14 +371,14 @@ def train_eigenfaces(output, n_candide, n_identities, n_takes, n_dark_takes, n_c
     """
     from markerless.faces_training import train_default_model
     from markerless.first_stage_training import train_first_stage
-    from tracking.face.cascade import first_stage_path
-    from tracking.face.eigenfaces import DEFAULT_MODEL_PATH, EigenfaceModel
+    from tracking.face.detection.cascadefile import first_stage_path
+    from tracking.face.detection.modelfile import DEFAULT_MODEL_PATH, load_model
 
     model_path = DEFAULT_MODEL_PATH if output is None else output
     say = (lambda m: None) if as_json else (lambda m: click.echo(m, err=True))
     if first_stage_only:
         say(f"training the first stage of {model_path} (about 20 minutes) ...")
-        fs = train_first_stage(first_stage_path(model_path), EigenfaceModel.load(model_path), seed=seed, progress=say)
+        fs = train_first_stage(first_stage_path(model_path), load_model(model_path), seed=seed, progress=say)
         if as_json:
             click.echo(json.dumps(fs, indent=1))
         else:
@@ -353,7 +392,7 @@ def train_eigenfaces(output, n_candide, n_identities, n_takes, n_dark_takes, n_c
                                   verifier=not no_verifier)
     if first_stage:
         say("training the first-stage cascade (about 20 minutes) ...")
-        summary["first_stage"] = train_first_stage(first_stage_path(summary["path"]), EigenfaceModel.load(summary["path"]),
+        summary["first_stage"] = train_first_stage(first_stage_path(summary["path"]), load_model(summary["path"]),
                                                    seed=seed, progress=say)
     if as_json:
         click.echo(json.dumps(summary, indent=1))
@@ -379,11 +418,43 @@ def track_face(args) -> None:
     _not_built("track face")
 
 
-@track.command("body", context_settings={"ignore_unknown_options": True})
-@click.argument("args", nargs=-1, type=click.UNPROCESSED)
-def track_body(args) -> None:
-    """Fit the skeleton to all cameras' silhouettes: TAKE --rig rig.json -o body.json."""
-    _not_built("track body")
+@track.command("body", context_settings=CONTEXT)
+@click.argument("take", type=click.Path(exists=True, file_okay=False))
+@click.option("--rig", "rig_path", required=True, type=click.Path(exists=True, dir_okay=False), help="rig.json of the take's cameras (markerless calibrate).")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="body.json to write (markerless.body v1, the default skeleton with the fitted bone lengths).")
+@click.option("--keypoints", type=click.Path(exists=True, file_okay=False), metavar="DIR", help="2D keypoints per camera (OpenPose JSON folders or COCO-17 files) to fit instead of silhouettes.")
+@click.option("--start", type=click.IntRange(min=0), default=0, show_default=True, help="First take frame.")
+@click.option("--end", type=click.IntRange(min=1), help="Take frame to stop before (default: the end).")
+@click.option("--overlay", type=click.Path(file_okay=False), metavar="DIR", help="Write DIR/<camera>_overlay.mp4 with the fitted skeleton drawn.")
+@click.option("--masks", type=click.Path(file_okay=False), metavar="DIR", help="Write DIR/<camera>_mask.mp4, the foreground masks the fit used.")
+@click.option("--foreground", type=click.Choice(["mode", "mog2"]), default="mode", show_default=True, help="Background model: the per-pixel mode of frames over the take (refined without the fitted body), or OpenCV's adaptive MOG2.")
+@click.option("--clean-plate", "clean_plates", multiple=True, metavar="CAMERA=PATH", help="A video or image of the empty scene for a camera (repeat per camera).")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+@click.pass_context
+def track_body(ctx, take, rig_path, output, keypoints, start, end, overlay, masks, foreground, clean_plates, as_json) -> None:
+    """Fit the skeleton to every camera's silhouette: TAKE --rig rig.json -o body.json.
+
+    No learned weights: per camera, a background model from the take separates the person;
+    the visual hull of the first frames finds them and a body of capsules is fitted to all
+    silhouettes (front/back decided over the first frames), its bone lengths estimated over the
+    first frames, then tracked frame by frame. Frames where the fitted body does not explain
+    the silhouettes are written with "tracked": false. With --keypoints, 2D keypoints from any
+    detector are triangulated and fitted instead.
+    """
+    from markerless.track_body_app import parse_clean_plates, run as run_track_body
+
+    quiet = ctx.obj.get("quiet", 0) if ctx.obj else 0
+    summary = run_track_body(take, rig_path, output, keypoints=keypoints, start=start, end=end, overlay=overlay,
+                             masks=masks, foreground=foreground, clean_plates=parse_clean_plates(clean_plates),
+                             progress=not quiet and not as_json and sys.stderr.isatty())
+    if as_json:
+        _print_result(summary, True)
+        return
+    for w in summary["warnings"]:
+        click.echo(f"warning: {w}", err=True)
+    if not quiet:
+        click.echo(f"wrote {summary['output']}: {summary['tracked']} of {summary['frames']} frames tracked "
+                   f"(mean confidence {summary['mean_confidence']:.2f}), height {summary['height_m']} m")
 
 
 # --------------------------------------------------------------------------- output
@@ -458,11 +529,21 @@ _SYNTH_PRESETS = ["calib-stereo", "calib-ring4", "face-mono", "face-stereo", "wa
 @click.option("--fps", type=float, help="Frames per second.")
 @click.option("--motion", type=click.Path(dir_okay=False), help="BVH file driving the body (bvh4; also walk4, full).")
 @click.option("--noise", "noise", type=float, metavar="SIGMA", help="Sensor noise, grey levels (standard deviation).")
+@click.option("--keypoints", is_flag=True,
+              help="Body presets: also write each camera's projected truth joints as OpenPose BODY_25 JSON, one file "
+                   "per frame (TAKE/keypoints/<camera>/<camera>_<frame:012d>_keypoints.json); keypoints outside the "
+                   "image or hidden behind the body get confidence 0, as a detector's would.")
+@click.option("--keypoint-noise", type=click.FloatRange(0, 100), default=0.0, show_default=True, metavar="PX",
+              help="--keypoints: Gaussian noise added to each coordinate, pixels (standard deviation).")
+@click.option("--keypoint-dropout", type=click.FloatRange(0, 1, max_open=True), default=0.0, show_default=True,
+              metavar="FRAC", help="--keypoints: fraction of the visible keypoints dropped at random (confidence 0).")
+@click.option("--no-videos", is_flag=True, help="Write no videos: the truth (and --keypoints) only, in seconds.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing take folder (once the new one is complete).")
 @click.option("--workers", type=click.IntRange(min=1), help="Rendering processes (default: CPUs, at most 4).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @click.pass_context
-def synth(ctx, preset, spec, output, seed, cameras, size, seconds, fps, motion, noise, overwrite, workers, as_json) -> None:
+def synth(ctx, preset, spec, output, seed, cameras, size, seconds, fps, motion, noise, keypoints, keypoint_noise,
+          keypoint_dropout, no_videos, overwrite, workers, as_json) -> None:
     """Render a synthetic take with exact ground truth (TAKE/truth/).
 
     \b
@@ -477,6 +558,11 @@ def synth(ctx, preset, spec, output, seed, cameras, size, seconds, fps, motion, 
 
     Nothing is written unless the whole take renders: it is built in a temporary folder
     beside OUTPUT and renamed into place at the end.
+
+    \b
+    Truth keypoints for the keypoint tracker (track body --keypoints), no videos:
+      markerless synth --preset walk4 --size 640x480 --keypoints --keypoint-noise 2 \\
+          --keypoint-dropout 0.05 --no-videos -o TAKE
     """
     from capture.errors import InputError
     from markerless.synthetic.presets import SynthOptions, options_from_spec, parse_size, synthesize
@@ -490,6 +576,10 @@ def synth(ctx, preset, spec, output, seed, cameras, size, seconds, fps, motion, 
     else:
         opts = SynthOptions(preset=preset, seed=seed, cameras=cameras, size=parse_size(size) if size else None,
                             seconds=seconds, fps=fps, motion=motion, noise=noise)
+    from dataclasses import replace
+
+    opts = replace(opts, keypoints=opts.keypoints or keypoints, keypoint_noise=keypoint_noise or opts.keypoint_noise,
+                   keypoint_dropout=keypoint_dropout or opts.keypoint_dropout, videos=opts.videos and not no_videos)
     quiet = ctx.obj.get("quiet", 0) if ctx.obj else 0
     summary = synthesize(output, opts, overwrite=overwrite, progress=not quiet and not as_json and sys.stderr.isatty(),
                          workers=workers)
