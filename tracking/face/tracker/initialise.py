@@ -22,7 +22,7 @@ import numpy as np
 
 from calibration.camera import Camera
 from capture.errors import InputError
-from tracking.face.train import CROP_LANDMARKS  # the detector's crop convention
+from tracking.face.detection.crops import CROP_LANDMARKS  # the detector's crop convention
 from tracking.face.tracker.eyes import eye_centre
 from tracking.face.tracker.geometry import HeadPose
 from tracking.face.tracker.shaped import ShapedFace

@@ -30,7 +30,7 @@ import numpy as np
 
 from calibration.camera import Camera
 from capture.errors import InputError
-from tracking.face.detect import detect  # the eigenface detector's public entry point
+from tracking.face.detection.detect import detect  # the eigenface detector's public entry point
 from tracking.face.tracker.appearance import Appearance, TextureMemory
 from tracking.face.tracker.geometry import HeadPose
 from tracking.face.tracker.image import PreparedFrame, as_grey01, prepare_frame
