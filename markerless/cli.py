@@ -21,7 +21,6 @@ log = logging.getLogger("markerless")
 #: Which issue builds each command that does not exist yet.
 _PLANNED = {
     "calibrate": "calibration (issue 4)",
-    "track face": "the face tracker",
     "retarget": "retargeting and glTF (issue 6)",
     "run": "the pipeline",
     "batch": "the batch runner",
@@ -411,11 +410,44 @@ def track() -> None:
     """Trackers: head pose and action units, or the body skeleton."""
 
 
-@track.command("face", context_settings={"ignore_unknown_options": True})
-@click.argument("args", nargs=-1, type=click.UNPROCESSED)
-def track_face(args) -> None:
-    """Track head pose and animation units with the Candide-3 model: TAKE --rig rig.json -o face.json."""
-    _not_built("track face")
+@track.command("face", context_settings=CONTEXT)
+@click.argument("take", type=click.Path())
+@click.option("--rig", "rig", type=click.Path(dir_okay=False), help="rig.json of the take's cameras (needed for a take folder).")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="face.json to write.")
+@click.option("--cameras", help="Comma-separated camera names to use (default: every camera the take and the rig share).")
+@click.option("--start", type=click.IntRange(min=0), default=0, show_default=True, help="First take frame.")
+@click.option("--end", type=click.IntRange(min=1), help="Take frame to stop before (default: the last frame).")
+@click.option("--vertices-px", is_flag=True, help="Add each tracked frame's 113 Candide vertices in every camera, pixels.")
+@click.option("--overlay", type=click.Path(dir_okay=False), help="A video of the fitted mesh on the frames (an image for a still).")
+@click.option("--eye-corner-distance", "ecd", type=float, metavar="METRES",
+              help="With one camera, the face's assumed size: its outer eye corners this far apart (default 0.09).")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+@click.pass_context
+def track_face(ctx, take, rig, output, cameras, start, end, vertices_px, overlay, ecd, as_json) -> None:
+    """Track head pose and animation units with the Candide-3 model: TAKE --rig rig.json -o face.json.
+
+    TAKE is a take folder (with --rig), one video file or one still image. Without a rig a
+    pinhole camera is guessed (focal length = image width) and the pose is in that camera's frame;
+    its depth is then only as good as that guess. The face is found by the eigenface detector, its
+    pose and animation units followed frame by frame by fitting the Candide-3 model's texture
+    (analysis by synthesis), and found again when it is lost (covered, out of view). face.json
+    gets every frame: tracked ones with rotation, translation (metres, the rig's world), the
+    animation units and a confidence, the others "tracked": false.
+    """
+    from markerless.track_face_app import run
+
+    quiet = ctx.obj.get("quiet", 0) if ctx.obj else 0
+    names = [c.strip() for c in cameras.split(",") if c.strip()] if cameras else None
+    summary = run(take, rig=rig, output=output, cameras=names, start=start, end=end, vertices_px=vertices_px,
+                  overlay=overlay, progress=not quiet and not as_json and sys.stderr.isatty(), eye_corner_distance_m=ecd)
+    if as_json:
+        _print_result(summary, True)
+        return
+    for w in summary["warnings"]:
+        click.echo(f"warning: {w}", err=True)
+    if not quiet:
+        click.echo(f"wrote {summary['output']}: face tracked in {summary['tracked']} of {summary['frames']} frames "
+                   f"({', '.join(summary['cameras'])})" + (f"; overlay {summary['overlay']}" if summary["overlay"] else ""))
 
 
 @track.command("body", context_settings=CONTEXT)

@@ -40,7 +40,7 @@ def test_version():
     assert r.returncode == 0 and __version__ in r.stdout
 
 
-@pytest.mark.parametrize("args", [["batch"], ["run", "TAKE"], ["eval", "A", "B"], ["track", "face"]])
+@pytest.mark.parametrize("args", [["batch"], ["run", "TAKE"], ["eval", "A", "B"]])
 def test_unbuilt_commands_say_so_and_exit_2(args):
     r = _run(*args)
     assert r.returncode == 2

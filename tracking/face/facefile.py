@@ -114,15 +114,26 @@ class FaceTrack:
         return np.isfinite(self.rotation_xyzw).all(axis=1) & np.isfinite(self.translation_m).all(axis=1)
 
 
+_FRAME_FIELDS = ("frame", "tracked", "rotation_xyzw", "translation_m", "au", "confidence")
+
+
 def _num(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
-def write_face_json(path: str | os.PathLike, track: FaceTrack) -> Path:
+def write_face_json(path: str | os.PathLike, track: FaceTrack, *, frame_extra: Mapping[int, Mapping[str, Any]] | None = None) -> Path:
     """Write ``face.json`` (format ``markerless.face`` version 1) atomically.
 
     Frames whose pose is not finite are written as ``"tracked": false`` with null rotation,
     translation, au and confidence; NaN entries elsewhere become null.
+
+    Parameters
+    ----------
+    path : path-like
+    track : FaceTrack
+    frame_extra : {frame index: {field: JSON-able value}}, optional
+        Extra fields of tracked frames (e.g. ``"vertices_px"``); readers keep only the fields
+        they know.
 
     Returns
     -------
@@ -141,6 +152,7 @@ def write_face_json(path: str | os.PathLike, track: FaceTrack) -> Path:
                     "translation_m": [float(x) for x in track.translation_m[i]],
                     "au": {n: _num(track.au[i, k]) for k, n in enumerate(track.au_names)},
                     "confidence": _num(track.confidence[i]),
+                    **({k: v for k, v in frame_extra.get(i, {}).items() if k not in _FRAME_FIELDS} if frame_extra else {}),
                 }
             )
         else:

@@ -30,7 +30,7 @@ from capture.arrays import readonly
 from capture.errors import ShapeError
 from tracking.face.tracker.photometric import N_LIGHT, appearance_basis, fit_light, initial_light, shading
 
-__all__ = ["Appearance", "first_albedo", "estimate_albedo", "TextureMemory"]
+__all__ = ["Appearance", "first_albedo", "estimate_albedo", "blend_albedo", "TextureMemory"]
 
 
 @dataclass(frozen=True)
@@ -161,6 +161,52 @@ def estimate_albedo(textures: np.ndarray, weights: np.ndarray, normals: np.ndarr
             rho = rho * g
             lights[:, :7] /= g
     return rho, lights
+
+
+def blend_albedo(appearance: Appearance, textures: Sequence[Sequence[np.ndarray]], weights: Sequence[Sequence[np.ndarray]],
+                 lights: Sequence[np.ndarray], rate: float, *, min_shade: float = 0.15) -> Appearance:
+    """The albedo moved part of the way towards what the current frame shows.
+
+    Each view's texture, with its fitted lighting divided out (``(W - b) / shade``), is what the
+    albedo would be if this frame alone were the reference; the albedo moves a fraction ``rate`` of
+    the way to it, sample by sample, as far as the sample is trusted (its weight). So the
+    reference follows slow changes the lighting model does not capture (the view's own blur and
+    shading as the head turns, a light moving across the face) while one frame cannot replace it.
+
+    Parameters
+    ----------
+    appearance : Appearance
+    textures : per view, per level (N_l,) float64 (NaN where not seen)
+    weights : per view, per level (N_l,) float64 in [0, 1]
+    lights : per view (8 or more,) float64
+    rate : float in [0, 1]
+    min_shade : float
+        Samples whose shading is below this fraction of the view's median (deep shadow) are left alone.
+
+    Returns
+    -------
+    Appearance
+    """
+    albedo = [np.array(a, dtype=np.float64) for a in appearance.albedo]
+    for tx_v, w_v, c in zip(textures, weights, lights):
+        for lv in range(len(albedo)):
+            W = np.asarray(tx_v[lv], dtype=np.float64)
+            sh = shading(appearance.normals[lv], c[:N_LIGHT])
+            if appearance.eigen:
+                W = W - np.asarray(appearance.eigen[lv]).T @ np.asarray(c[N_LIGHT:], dtype=np.float64)
+            ok = np.isfinite(W) & (np.asarray(w_v[lv]) > 0)
+            if not ok.any():
+                continue
+            med = float(np.median(sh[ok]))
+            ok &= sh > min_shade * max(med, 1e-6)
+            implied = (W - c[7]) / np.where(ok, sh, 1.0)
+            a = albedo[lv]
+            new = np.isnan(a) & ok
+            a[new] = implied[new]
+            upd = ok & ~new
+            k = float(rate) * np.asarray(w_v[lv])[upd]
+            a[upd] += k * (implied[upd] - a[upd])
+    return Appearance(tuple(albedo), appearance.normals, appearance.eigen)
 
 
 class TextureMemory:

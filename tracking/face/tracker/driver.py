@@ -95,7 +95,7 @@ def track_face(source: Take | Iterable, rig: Rig, *, cameras: Sequence[str] | No
     Returns
     -------
     FaceTrack (or TrackOutput)
-        Frame ``i`` is take frame ``i``; ``info`` holds ``cameras``, ``frames`` ([start, end)),
+        Frame ``i`` is take frame ``i``; ``info`` holds ``cameras``, ``frame_range`` ([start, end)),
         ``frame_of_reference`` ("world" of the rig) and ``tracked_frames``.
     """
     model = load_candide() if model is None else model
@@ -142,7 +142,7 @@ def track_face(source: Take | Iterable, rig: Rig, *, cameras: Sequence[str] | No
     face = tracker.face
     info = {
         "cameras": list(names),
-        "frames": [int(start), int(stop)],
+        "frame_range": [int(start), int(stop)],
         "frame_of_reference": "world",
         "tracked_frames": int(sum(r.tracked for r in results.values())),
         "scale_m_per_unit": float(face.scale),

@@ -73,12 +73,14 @@ def view_confidence(st: ViewStats, sigma_ref: float) -> float:
     """One view's confidence in [0, 1] from its fit statistics and its camera's usual noise level."""
     if not (st.visible > 0 and math.isfinite(st.sigma) and math.isfinite(st.ncc)):
         return 0.0
-    c_inl = float(np.clip((st.inliers - 0.4) / 0.5, 0.0, 1.0))
-    c_ncc = float(np.clip((st.ncc - 0.3) / 0.6, 0.0, 1.0))
+    c_inl = float(np.clip((st.inliers - 0.4) / 0.4, 0.0, 1.0))
+    c_ncc = float(np.clip((st.ncc - 0.5) / 0.4, 0.0, 1.0))
     c_vis = float(np.clip(st.visible / 0.4, 0.0, 1.0))
     c_sig = 1.0
     if math.isfinite(sigma_ref) and sigma_ref > 0:
-        c_sig = float(np.clip(1.0 - (st.sigma / sigma_ref - 2.0) / 2.0, 0.0, 1.0))
+        # the face's appearance drifts from what was learnt (a blink, a new light): only a residual
+        # far above the usual says that what is fitted is no longer the face
+        c_sig = float(np.clip(1.0 - (st.sigma / sigma_ref - 5.0) / 5.0, 0.0, 1.0))
     return c_inl * c_ncc * c_vis * c_sig
 
 
@@ -106,7 +108,7 @@ def assess(stats: Mapping[str, ViewStats], history: ResidualHistory) -> Assessme
         if v.inliers < 0.6:
             bits.append(f"{100 * v.inliers:.0f}% of it as expected")
         ref = history.reference(k)
-        if math.isfinite(ref) and v.sigma > 2.5 * ref:
+        if math.isfinite(ref) and v.sigma > 5.0 * ref:
             bits.append(f"residual {v.sigma / ref:.1f}x the usual")
         worst.append(f"{k}: " + (", ".join(bits) if bits else f"confidence {per[k]:.2f}"))
     return Assessment(conf, True, per, "; ".join(worst))

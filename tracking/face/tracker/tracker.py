@@ -31,7 +31,7 @@ import numpy as np
 from calibration.camera import Camera
 from capture.errors import InputError
 from tracking.face.detection.detect import detect  # the eigenface detector's public entry point
-from tracking.face.tracker.appearance import Appearance, TextureMemory
+from tracking.face.tracker.appearance import Appearance, TextureMemory, blend_albedo
 from tracking.face.tracker.geometry import HeadPose
 from tracking.face.tracker.image import PreparedFrame, as_grey01, prepare_frame
 from tracking.face.tracker.initialise import box_landmarks, pose_from_views, refine_eyes
@@ -70,6 +70,9 @@ class TrackerSettings:
     measure_scale : bool
         With two or more cameras, set the face's metric size from its triangulated eyes when it is
         first found (otherwise the model's metric convention, ``eye_corner_distance_m``, holds).
+    adapt_rate : float in [0, 1]
+        Every confident frame moves the albedo this fraction of the way to what the frame shows
+        (:func:`~tracking.face.tracker.appearance.blend_albedo`); 0: the reference stays.
     memory_policy : {"diverse", "recent"}
         Which kept texture a new one replaces once the memory is full (see
         :class:`~tracking.face.tracker.appearance.TextureMemory`).
@@ -90,6 +93,7 @@ class TrackerSettings:
     priors: Priors = Priors()
     measure_scale: bool = True
     memory_policy: str = "diverse"
+    adapt_rate: float = 0.1
     world_up: tuple[float, float, float] | None = (0.0, 1.0, 0.0)
 
 
@@ -303,7 +307,19 @@ class FaceTracker:
         for k, st in res.stats.items():
             if verdict.per_view.get(k, 0.0) >= self.settings.memory_confidence:
                 self.history.add(k, st.sigma)
-        if (self.frames_seen % self.settings.memory_every == 0 and verdict.confidence >= self.settings.memory_confidence):
+        if self.settings.adapt_rate > 0 and verdict.confidence >= self.settings.memory_confidence:
+            txs, wss, lts = [], [], []
+            for v in views:
+                if verdict.per_view.get(v.cam.name, 0.0) < self.settings.memory_confidence:
+                    continue
+                vv = ViewInput(v.cam, v.frame, self.appearance, self._masks(v.cam, res.state))
+                tx, ws = self._textures(vv, res.state, fit_basis=True)
+                txs.append(tx)
+                wss.append(ws)
+                lts.append(res.state.light[v.cam.name])
+            self.appearance = blend_albedo(self.appearance, txs, wss, lts, self.settings.adapt_rate)
+        if (self.settings.memory_every > 0 and self.frames_seen % self.settings.memory_every == 0
+                and verdict.confidence >= self.settings.memory_confidence):
             for v in views:
                 if verdict.per_view.get(v.cam.name, 0.0) < self.settings.memory_confidence:
                     continue
