@@ -570,12 +570,15 @@ _SYNTH_PRESETS = ["calib-stereo", "calib-ring4", "face-mono", "face-stereo", "wa
 @click.option("--keypoint-dropout", type=click.FloatRange(0, 1, max_open=True), default=0.0, show_default=True,
               metavar="FRAC", help="--keypoints: fraction of the visible keypoints dropped at random (confidence 0).")
 @click.option("--no-videos", is_flag=True, help="Write no videos: the truth (and --keypoints) only, in seconds.")
+@click.option("--light-change", type=float, metavar="SECONDS", help="Face presets: the light switches at this time (see below).")
+@click.option("--cover", metavar="START:COUNT", help="Face presets: a card covers the face in every camera for these frames.")
+@click.option("--away", metavar="START:COUNT", help="Face presets: the head is out of every camera's view for these frames.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing take folder (once the new one is complete).")
 @click.option("--workers", type=click.IntRange(min=1), help="Rendering processes (default: CPUs, at most 4).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @click.pass_context
 def synth(ctx, preset, spec, output, seed, cameras, size, seconds, fps, motion, noise, keypoints, keypoint_noise,
-          keypoint_dropout, no_videos, overwrite, workers, as_json) -> None:
+          keypoint_dropout, no_videos, light_change, cover, away, overwrite, workers, as_json) -> None:
     """Render a synthetic take with exact ground truth (TAKE/truth/).
 
     \b
@@ -588,6 +591,14 @@ def synth(ctx, preset, spec, output, seed, cameras, size, seconds, fps, motion, 
       bvh4          the body driven by a BVH file (--motion) in a 4-camera ring
       full          board videos + a walking body with a Candide face, 4-camera ring
 
+    Face takes (face-mono, face-stereo) light the head with a light that swings and dims
+    smoothly over the take, and can have events: --light-change T switches the light at T
+    seconds (it then comes from the other side, a third dimmer); --cover START:COUNT puts a
+    matte card 12 cm in front of the face, covering it in every camera, for COUNT frames from
+    frame START; --away START:COUNT moves the whole head 2 m sideways, out of every camera's
+    view, for those frames. truth/face.json lists the frames (covered_frames, away_frames,
+    light_change_frame); frames away are untracked there.
+
     Nothing is written unless the whole take renders: it is built in a temporary folder
     beside OUTPUT and renamed into place at the end.
 
@@ -597,7 +608,7 @@ def synth(ctx, preset, spec, output, seed, cameras, size, seconds, fps, motion, 
           --keypoint-dropout 0.05 --no-videos -o TAKE
     """
     from capture.errors import InputError
-    from markerless.synthetic.presets import SynthOptions, options_from_spec, parse_size, synthesize
+    from markerless.synthetic.presets import SynthOptions, options_from_spec, parse_frames, parse_size, synthesize
 
     if spec:
         if preset:
@@ -607,7 +618,9 @@ def synth(ctx, preset, spec, output, seed, cameras, size, seconds, fps, motion, 
         raise InputError("choose a preset with --preset NAME (see markerless synth --help)")
     else:
         opts = SynthOptions(preset=preset, seed=seed, cameras=cameras, size=parse_size(size) if size else None,
-                            seconds=seconds, fps=fps, motion=motion, noise=noise)
+                            seconds=seconds, fps=fps, motion=motion, noise=noise, light_change=light_change,
+                            cover=parse_frames(cover, "cover") if cover else None,
+                            away=parse_frames(away, "away") if away else None)
     from dataclasses import replace
 
     opts = replace(opts, keypoints=opts.keypoints or keypoints, keypoint_noise=keypoint_noise or opts.keypoint_noise,

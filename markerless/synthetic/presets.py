@@ -31,7 +31,7 @@ from typing import Any
 
 from capture.errors import FileFormatError, InputError
 
-__all__ = ["SynthOptions", "PRESETS", "parse_size", "synthesize", "preset_help", "ScenePlan", "scene_plan", "render_plan_frame"]
+__all__ = ["SynthOptions", "PRESETS", "parse_size", "parse_frames", "synthesize", "preset_help", "ScenePlan", "scene_plan", "render_plan_frame"]
 
 TAKE_FORMAT_NOTE = "rendered by markerless synth"
 
@@ -67,6 +67,12 @@ class SynthOptions:
         Fraction of the visible keypoints dropped, in [0, 1).
     videos : bool
         False: write no videos (truth and keypoints only; a keypoint take renders in seconds).
+    light_change : float or None
+        Face takes: the light switches at this time, seconds (:mod:`markerless.synthetic.face_events`).
+    cover : (start, count) or None
+        Face takes: a card covers the face in every camera for these frames.
+    away : (start, count) or None
+        Face takes: the head is out of every camera's view for these frames.
     """
 
     preset: str
@@ -82,6 +88,9 @@ class SynthOptions:
     keypoint_noise: float = 0.0
     keypoint_dropout: float = 0.0
     videos: bool = True
+    light_change: float | None = None
+    cover: tuple[int, int] | None = None
+    away: tuple[int, int] | None = None
 
 
 @dataclass(frozen=True)
@@ -126,6 +135,20 @@ PRESETS: dict[str, _Preset] = {
 def preset_help() -> str:
     """One line per preset, for ``--help``."""
     return "\n".join(f"{name:13s} {p.description}" for name, p in PRESETS.items())
+
+
+def parse_frames(text: str, what: str) -> tuple[int, int]:
+    """Parse ``"START:COUNT"`` (frames) for ``--cover`` and ``--away``.
+
+    Raises
+    ------
+    InputError
+        With an example.
+    """
+    m = re.fullmatch(r"\s*(\d+)\s*:\s*(\d+)\s*", str(text))
+    if not m or int(m.group(2)) < 1:
+        raise InputError(f"--{what} {text!r}: expected START:COUNT frames, e.g. 30:10")
+    return int(m.group(1)), int(m.group(2))
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -187,6 +210,8 @@ def _resolve(opts: SynthOptions) -> tuple[_Preset, SynthOptions]:
         raise InputError(f"--keypoint-noise must be between 0 and 100 pixels, not {opts.keypoint_noise}")
     if not (0 <= float(opts.keypoint_dropout) < 1):
         raise InputError(f"--keypoint-dropout must be a fraction in [0, 1), not {opts.keypoint_dropout}")
+    if (opts.light_change is not None or opts.cover is not None or opts.away is not None) and p.performance != "face":
+        raise InputError(f"--light-change, --cover and --away are for the face presets, not {opts.preset}")
     motion = opts.motion
     if p.performance == "bvh" and motion is None:
         raise InputError("preset bvh4 needs --motion FILE.bvh")
@@ -333,18 +358,21 @@ def _plan(p: _Preset, o: SynthOptions) -> _Plan:
             plan.info["motion_source"] = Path(o.motion).name
     elif p.performance == "face":
         from markerless.synthetic.face import face_performance
+        from markerless.synthetic.face_events import face_events
         from markerless.synthetic.scene import lighting_sequence, scene_meshes
         from tracking.face.facefile import write_face_json
 
         perf = face_performance(n, o.fps, o.seed, pivot_m=(0.0, 1.45, 0.0))
-        lights = lighting_sequence(n, o.fps, o.seed)
+        events = face_events(n, o.fps, o.light_change, o.cover, o.away, seed=o.seed)
+        lights = events.lighting(lighting_sequence(n, o.fps, o.seed))
         scene = scene_meshes(o.seed)
+        track = events.truth(perf.track())
 
         def frame_meshes(f: int):
-            return scene + perf.meshes(f), lights[f].render_kwargs()
+            return scene + events.head(perf, f, rig), lights[f].render_kwargs()
 
         plan.frame_meshes = frame_meshes
-        plan.face_track = perf.track()
+        plan.face_track = track
         plan.truth["face.json"] = lambda path: write_face_json(path, plan.face_track)
         plan.info["performance"] = "face"
     return plan
@@ -689,7 +717,8 @@ def options_from_spec(path: str | os.PathLike) -> SynthOptions:
     """Read a scene spec (``data-synthetic/scenes/*.json``) into :class:`SynthOptions`.
 
     Format: ``{"format": "markerless.scene", "version": 1, "preset": ..., "seed": ..., "cameras": ...,
-    "size": [w, h], "seconds": ..., "fps": ..., "noise": ..., "calib_frames": ..., "motion": path}``;
+    "size": [w, h], "seconds": ..., "fps": ..., "noise": ..., "calib_frames": ..., "motion": path,
+    "light_change": seconds, "cover": [start, count], "away": [start, count]}``;
     a relative ``motion`` is relative to the spec file.
     """
     from capture.jsonfile import read_json, require
@@ -708,5 +737,13 @@ def options_from_spec(path: str | os.PathLike) -> SynthOptions:
         kw["size"] = (size[0], size[1])
     if "motion" in doc:
         kw["motion"] = (Path(path).parent / require(doc, "motion", path, types=str)).resolve()
+    if "light_change" in doc:
+        kw["light_change"] = float(require(doc, "light_change", path, types=(int, float)))
+    for key in ("cover", "away"):
+        if key in doc:
+            v = require(doc, key, path, types=list)
+            if len(v) != 2 or not all(isinstance(x, int) for x in v):
+                raise FileFormatError(path, "expected [start frame, count]", field=key)
+            kw[key] = (v[0], v[1])
     return SynthOptions(preset=preset, **kw)
 

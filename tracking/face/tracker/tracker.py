@@ -65,6 +65,12 @@ class TrackerSettings:
         Confidence a frame needs to join the appearance memory.
     restart_confidence : float
         Confidence a re-found face's first fit needs to resume tracking.
+    restart_residual : float
+        ... and the most its residual may be, in units of the take's usual noise level (the fit is
+        started from several poses; the one with the lowest residual is taken).
+    relearn_after : int
+        After this many frames in a row with a face detected that does not fit, the appearance is
+        learnt again from the next detection (as for the first).
     priors : Priors
         The per-frame fit's priors.
     measure_scale : bool
@@ -90,6 +96,8 @@ class TrackerSettings:
     memory_every: int = 3
     memory_confidence: float = 0.7
     restart_confidence: float = 0.5
+    restart_residual: float = 2.5
+    relearn_after: int = 3
     priors: Priors = Priors()
     measure_scale: bool = True
     memory_policy: str = "diverse"
@@ -157,6 +165,8 @@ class FaceTracker:
         self.frames_since_search = 0
         self._ones = FixedBasis(tuple(np.ones((g.n, 1)) for g in face.geometry))
         self.state_light: dict = {}
+        self.last_pose: HeadPose | None = None
+        self.unfit = 0  # detections in a row that did not fit the learnt appearance
 
     # ------------------------------------------------------------------ helpers
     def _roi(self, cam, state: FaceState, margin: float = 0.3):
@@ -294,9 +304,19 @@ class FaceTracker:
         self._accept(res, verdict, views)
         return FrameResult(True, res.state.pose, res.state.coef.copy(), verdict.confidence)
 
+    def _relative_residual(self, res: FitResult) -> float:
+        """The fit's residual noise level over each camera's usual one (best camera; inf when unknown)."""
+        out = []
+        for k, st in res.stats.items():
+            ref = self.history.reference(k)
+            if math.isfinite(st.sigma) and math.isfinite(ref) and ref > 0 and st.visible > 0.3:
+                out.append(st.sigma / ref)
+        return min(out) if out else float("inf")
+
     def _lose(self, reason: str) -> FrameResult:
         if self.state is not None:
             self.state_light = dict(self.state.light)  # the light when last seen: where a restart begins
+            self.last_pose = self.state.pose
         self.state = None
         self.prev = None
         self.frames_since_search = 0
@@ -352,7 +372,12 @@ class FaceTracker:
                 self.face = shaped_face(self.face.model, self.face.sigma, ecd, au_keys=self.face.au_keys)
         light = {n: initial_light() for n in self.cameras}
         start = FaceState(pose, np.zeros(len(self.face.au_keys)), light)
+        if self.appearance is not None and self.unfit >= self.settings.relearn_after:
+            # the face is seen but does not fit what was learnt (a new light, a new person): learn it again
+            self.appearance, self.memory = None, TextureMemory(len(self.face.levels), policy=self.settings.memory_policy)
+            self.history = ResidualHistory()
         if self.appearance is None:
+            self.unfit = 0
             views = self._views(images, start, self._ones)
             if not views:
                 return FrameResult(False, None, None, 0.0, "the face found is outside the cameras' views")
@@ -365,13 +390,35 @@ class FaceTracker:
         if self.state_light:
             start = FaceState(start.pose, start.coef, {**start.light, **self.state_light})
         start = FaceState(start.pose, start.coef, {k: self.appearance.fit_coefficients(c) for k, c in start.light.items()})
-        views = self._views(images, start, self.appearance)
-        if not views:
+        # two starts: the detector's (upright, facing the cameras) and the head's last pose moved to where
+        # the detector now sees it (a face that was covered or left the view usually comes back as it went)
+        starts = [start]
+        if self.last_pose is not None:
+            starts.append(FaceState(HeadPose(self.last_pose.R, start.pose.t), start.coef, start.light))
+        up = start.pose.R[:, 1]
+        for yaw in (-25.0, 25.0):  # and turned either way: the detector's box does not say how far
+            starts.append(FaceState(start.pose.updated(math.radians(yaw) * up, np.zeros(3)), start.coef, start.light))
+        best = None
+        for st0 in starts:
+            views = self._views(images, st0, self.appearance)
+            if not views:
+                continue
+            res = fit_frame(views, self.face.geometry, self.face.scale, st0, prediction=st0, priors=wide,
+                            schedule=((2, 8, "huber"), (1, 4, "tukey"), (0, 3, "tukey")))
+            verdict = assess(res.stats, self.history)
+            # the fit whose residual is lowest against the face's usual noise level
+            score = self._relative_residual(res)
+            if best is None or score < best[2]:
+                best = (res, verdict, score)
+        if best is None:
             return FrameResult(False, None, None, 0.0, "the face found is outside the cameras' views")
-        res = fit_frame(views, self.face.geometry, self.face.scale, start, prediction=start, priors=wide,
-                        schedule=((2, 8, "huber"), (1, 4, "tukey"), (0, 3, "tukey")))
-        verdict = assess(res.stats, self.history)
+        res, verdict, score = best
+        if score > self.settings.restart_residual:
+            self.unfit += 1
+            return FrameResult(False, None, None, 0.0, f"a face was found but does not fit the tracked one "
+                                                       f"(residual {score:.1f}x the usual)")
         if verdict.lost or verdict.confidence < self.settings.restart_confidence:
+            self.unfit += 1
             return FrameResult(False, None, None, 0.0, f"a face was found but does not fit the tracked one ({verdict.reason or 'low confidence'})")
         self.state, self.prev = res.state, None
         return FrameResult(True, res.state.pose, res.state.coef.copy(), verdict.confidence)
