@@ -15,9 +15,8 @@ once):
   lost-track test (:mod:`tracking.face.tracker.lost`); a lost frame is reported untracked and the
   tracker goes back to searching.
 
-Confident frames feed the appearance (:class:`~tracking.face.tracker.appearance.TextureMemory`):
-every few frames their textures are kept and the albedo refitted, so the model learns the face
-under the take's changing light.
+Confident frames refine the appearance (:func:`~tracking.face.tracker.appearance.blend_albedo`),
+so the reference follows the face under the take's changing light.
 """
 
 from __future__ import annotations
@@ -31,7 +30,7 @@ import numpy as np
 from calibration.camera import Camera
 from capture.errors import InputError
 from tracking.face.detection.detect import detect  # the eigenface detector's public entry point
-from tracking.face.tracker.appearance import Appearance, TextureMemory, blend_albedo
+from tracking.face.tracker.appearance import Appearance, blend_albedo
 from tracking.face.tracker.geometry import HeadPose
 from tracking.face.tracker.image import PreparedFrame, as_grey01, prepare_frame
 from tracking.face.tracker.initialise import box_landmarks, pose_from_views, refine_eyes
@@ -59,10 +58,8 @@ class TrackerSettings:
         Image pyramid levels prepared per frame.
     smooth : float, pixels
         Gaussian smoothing of each pyramid level before it is sampled.
-    memory_every : int
-        Keep a confident frame's texture every n frames.
-    memory_confidence : float
-        Confidence a frame needs to join the appearance memory.
+    adapt_confidence : float
+        Confidence a frame (and a view) needs to refine the albedo and the usual noise level.
     restart_confidence : float
         Confidence a re-found face's first fit needs to resume tracking.
     restart_residual : float
@@ -79,9 +76,6 @@ class TrackerSettings:
     adapt_rate : float in [0, 1]
         Every confident frame moves the albedo this fraction of the way to what the frame shows
         (:func:`~tracking.face.tracker.appearance.blend_albedo`); 0: the reference stays.
-    memory_policy : {"diverse", "recent"}
-        Which kept texture a new one replaces once the memory is full (see
-        :class:`~tracking.face.tracker.appearance.TextureMemory`).
     world_up : (3,) float or None
         The world's up direction: a face first found is taken to be upright and to look level
         (perpendicular to it) towards the camera, turned only as its eye line shows (the rig's
@@ -93,14 +87,12 @@ class TrackerSettings:
     min_face_px: float = 40.0
     pyramid_levels: int = 3
     smooth: float = 0.8
-    memory_every: int = 3
-    memory_confidence: float = 0.7
+    adapt_confidence: float = 0.7
     restart_confidence: float = 0.5
     restart_residual: float = 2.5
     relearn_after: int = 3
     priors: Priors = Priors()
     measure_scale: bool = True
-    memory_policy: str = "diverse"
     adapt_rate: float = 0.1
     world_up: tuple[float, float, float] | None = (0.0, 1.0, 0.0)
 
@@ -157,7 +149,6 @@ class FaceTracker:
         self.settings = settings
         self.detector = detector or (lambda img, min_size: detect(img, min_size=min_size))
         self.appearance: Appearance | None = None
-        self.memory = TextureMemory(len(face.levels), policy=settings.memory_policy)
         self.history = ResidualHistory()
         self.state: FaceState | None = None
         self.prev: FaceState | None = None
@@ -207,7 +198,7 @@ class FaceTracker:
         return spacing * self.face.scale * 0.5 * (cam.fx + cam.fy) / z if z > 0 else 1.0
 
     def _textures(self, view: ViewInput, state: FaceState, fit_basis: bool):
-        """Warped textures of one view per level, with weights for the appearance memory."""
+        """Warped textures of one view per level, with weights for refining the albedo."""
         tx, ws = [], []
         cam = view.cam
         for li, g in enumerate(self.face.geometry):
@@ -257,11 +248,10 @@ class FaceTracker:
                 den += w
             albedo.append(np.where(den > 0.05, num / np.maximum(den, 1e-12), np.nan))
         lights = {}
-        for v, g, (tx, ws) in zip(views, gains, per_view):
+        for v, g in zip(views, gains):
             c = initial_light()
             c[0] = 1.0 / g
             lights[v.cam.name] = c
-            self.memory.add(tx, ws, c)
         return Appearance(tuple(albedo), normals), lights
 
     def _prediction(self) -> FaceState:
@@ -293,7 +283,6 @@ class FaceTracker:
         if self.state is None:
             return self._search(images)
         pred = self._prediction()
-        pred = FaceState(pred.pose, pred.coef, {k: self.appearance.fit_coefficients(c) for k, c in pred.light.items()})
         views = self._views(images, pred, self.appearance)
         if not views:
             return self._lose("the face left every camera's view")
@@ -325,12 +314,12 @@ class FaceTracker:
     def _accept(self, res: FitResult, verdict: Assessment, views: list[ViewInput]) -> None:
         self.prev, self.state = self.state, res.state
         for k, st in res.stats.items():
-            if verdict.per_view.get(k, 0.0) >= self.settings.memory_confidence:
+            if verdict.per_view.get(k, 0.0) >= self.settings.adapt_confidence:
                 self.history.add(k, st.sigma)
-        if self.settings.adapt_rate > 0 and verdict.confidence >= self.settings.memory_confidence:
+        if self.settings.adapt_rate > 0 and verdict.confidence >= self.settings.adapt_confidence:
             txs, wss, lts = [], [], []
             for v in views:
-                if verdict.per_view.get(v.cam.name, 0.0) < self.settings.memory_confidence:
+                if verdict.per_view.get(v.cam.name, 0.0) < self.settings.adapt_confidence:
                     continue
                 vv = ViewInput(v.cam, v.frame, self.appearance, self._masks(v.cam, res.state))
                 tx, ws = self._textures(vv, res.state, fit_basis=True)
@@ -338,15 +327,6 @@ class FaceTracker:
                 wss.append(ws)
                 lts.append(res.state.light[v.cam.name])
             self.appearance = blend_albedo(self.appearance, txs, wss, lts, self.settings.adapt_rate)
-        if (self.settings.memory_every > 0 and self.frames_seen % self.settings.memory_every == 0
-                and verdict.confidence >= self.settings.memory_confidence):
-            for v in views:
-                if verdict.per_view.get(v.cam.name, 0.0) < self.settings.memory_confidence:
-                    continue
-                vv = ViewInput(v.cam, v.frame, self.appearance, self._masks(v.cam, res.state))
-                tx, ws = self._textures(vv, res.state, fit_basis=True)
-                self.memory.add(tx, ws, res.state.light[v.cam.name])
-            self.appearance = self.memory.refit(self.appearance)
 
     def _search(self, images: Mapping[str, np.ndarray]) -> FrameResult:
         self.frames_since_search += 1
@@ -374,7 +354,7 @@ class FaceTracker:
         start = FaceState(pose, np.zeros(len(self.face.au_keys)), light)
         if self.appearance is not None and self.unfit >= self.settings.relearn_after:
             # the face is seen but does not fit what was learnt (a new light, a new person): learn it again
-            self.appearance, self.memory = None, TextureMemory(len(self.face.levels), policy=self.settings.memory_policy)
+            self.appearance = None
             self.history = ResidualHistory()
         if self.appearance is None:
             self.unfit = 0
@@ -389,7 +369,6 @@ class FaceTracker:
                       motion_coef_sd=np.inf, lower=self.settings.priors.lower, upper=self.settings.priors.upper)
         if self.state_light:
             start = FaceState(start.pose, start.coef, {**start.light, **self.state_light})
-        start = FaceState(start.pose, start.coef, {k: self.appearance.fit_coefficients(c) for k, c in start.light.items()})
         # two starts: the detector's (upright, facing the cameras) and the head's last pose moved to where
         # the detector now sees it (a face that was covered or left the view usually comes back as it went)
         starts = [start]
