@@ -56,6 +56,9 @@ def _resolve(take_path: Path, rig_path, cameras: Sequence[str] | None):
 
     if not take_path.exists():
         raise FileFormatError(take_path, "not found; give a take folder, a video file or an image")
+    import cv2
+
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)  # a broken file is reported once, below
     if take_path.is_dir():
         if rig_path is None:
             raise InputError(f"{take_path}: a take folder needs --rig rig.json (its cameras' calibration)")
@@ -76,8 +79,6 @@ def _resolve(take_path: Path, rig_path, cameras: Sequence[str] | None):
         info = probe(take_path)
         size = (info.width, info.height)
     else:
-        import cv2
-
         img = cv2.imread(str(take_path), cv2.IMREAD_COLOR)
         if img is None:
             raise FileFormatError(take_path, "cannot be read as an image")
