@@ -547,8 +547,8 @@ def synth(ctx, preset, spec, output, seed, cameras, size, seconds, fps, motion, 
                             seconds=seconds, fps=fps, motion=motion, noise=noise)
     from dataclasses import replace
 
-    opts = replace(opts, keypoints=opts.keypoints or keypoints, keypoint_noise=keypoint_noise or opts.keypoint_noise,
-                   keypoint_dropout=keypoint_dropout or opts.keypoint_dropout, videos=opts.videos and not no_videos)
+    opts = replace(opts, keypoints=keypoints, keypoint_noise=keypoint_noise, keypoint_dropout=keypoint_dropout,
+                   videos=not no_videos)
     quiet = ctx.obj.get("quiet", 0) if ctx.obj else 0
     summary = synthesize(output, opts, overwrite=overwrite, progress=not quiet and not as_json and sys.stderr.isatty(),
                          workers=workers)

@@ -16,17 +16,17 @@ import numpy as np
 from aniposelib.cameras import CameraGroup
 
 
-def main(rig_path, points_path, out_path, method="dlt", repeats=3):
+def main(rig_path, points_path, out_path, method="dlt", repeats=None):
     cg = CameraGroup.load(rig_path)
     d = np.load(points_path)
     names = [str(n) for n in d["names"]]
-    order = [cg.get_names().index(n) for n in names]
     cg = cg.subset_cameras_names(names)
-    assert cg.get_names() == names, (cg.get_names(), names, order)
+    assert cg.get_names() == names, (cg.get_names(), names)
     pix = d["pixels"]
     times, out = {}, {}
     methods = {"dlt": lambda: cg.triangulate(pix, undistort=True),
                "ransac": lambda: cg.triangulate_ransac(pix, undistort=True, min_cams=2)[0]}
+    repeats = int(repeats) if repeats else (3 if method == "dlt" else 1)  # its RANSAC takes minutes
     for key, fn in ((method, methods[method]),):
         best = np.inf
         for _ in range(repeats):
