@@ -11,10 +11,13 @@ other joint's relative to its parent; all as Cayley (Gibbs) vectors ``c`` with
 
 Energy (metres^2):
 
-- data: Cauchy-robust squared distances ``s^2 log(1 + |p_k - X_k|^2 / s^2)`` between each model
-  keypoint and its triangulated point, weighted by the number of views that saw it (2 views: 0.6,
-  3: 0.85, 4 or more: 1) and by its detection confidence;
-- smoothness: squared second differences (accelerations) of every joint's position over frames;
+- data: Cauchy-robust squared distances ``s^2 log(1 + d^2 / s^2)`` between each model keypoint
+  and its triangulated point, ``d^2 = r^T W r``: W the point's triangulation information matrix,
+  normalised (:func:`_point_weights`), so that a point is held where its views measured it and
+  free where they did not (two nearly opposite cameras fix little along their common ray); or,
+  without it, the identity weighted by the number of views and the detection confidence;
+- smoothness: squared second differences (accelerations) over frames of the root's position and
+  of every joint's rotation, weighted by (twice) the length of what the joint moves;
 - priors: small rotations for joints the keypoints cannot see (clavicles, wrists, toes without
   foot keypoints) and spine and chest bending alike; a weak minimal-rotation prior on every joint,
   which settles the twist a chain of positions leaves free, as a bone-direction transfer does.
@@ -275,10 +278,31 @@ def _base_orientations(points, layout: KeypointLayout, usable):
 # ----------------------------------------------------------------------------- problems
 
 
-def _view_weights(n_views, confidence):
-    n = np.asarray(n_views)
-    w = np.select([n >= 4, n == 3, n == 2], [1.0, _SEE_WEIGHT[3], _SEE_WEIGHT[2]], 0.0)
-    return w * np.clip(np.nan_to_num(confidence), 0.0, 1.0)
+_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+
+
+def _point_weights(have, n_views, confidence, information):
+    """(F, K, 6) upper triangles of each point's 3 x 3 weight in the data term.
+
+    With the triangulation's information matrices: each divided by the median isotropic
+    information of the points seen three or more times, so a typical well-seen point weighs about
+    the identity and a point two nearly opposite cameras saw barely counts along their common ray.
+    Without: the identity times a weight for the number of views (2: 0.6, 3: 0.85, 4+: 1) and the
+    detection confidence.
+    """
+    F, K = have.shape
+    if information is None:
+        n = np.asarray(n_views)
+        w = np.select([n >= 4, n == 3, n == 2], [1.0, _SEE_WEIGHT[3], _SEE_WEIGHT[2]], 0.0)
+        w = np.where(have, w * np.clip(np.nan_to_num(confidence), 0.0, 1.0), 0.0)
+        M = w[..., None, None] * np.eye(3)
+    else:
+        M = np.nan_to_num(np.asarray(information, dtype=np.float64).reshape(F, K, 3, 3))
+        iso = np.trace(M, axis1=-2, axis2=-1) / 3.0
+        ref = iso[have & (np.asarray(n_views) >= 3)]
+        ref = ref if ref.size else iso[have]
+        M = np.where(have[..., None, None], M / max(float(np.median(ref)) if ref.size else 1.0, 1e-12), 0.0)
+    return np.stack([M[..., a, b] for a, b in _UPPER], axis=-1)
 
 
 _SOLVERS: dict = {}
@@ -298,11 +322,13 @@ def _frame_functions(model: _Model, opts: FitOptions):
     base = ca.SX.sym("base", 9)
     s = ca.SX.sym("s", G)
     P = ca.SX.sym("P", 3, K)
-    W = ca.SX.sym("W", 1, K)
+    W = ca.SX.sym("W", 6, K)  # per keypoint the upper triangle of its 3 x 3 weight: xx xy xz yy yz zz
     kp, _ = model.f(x, base, s)
-    d2 = ca.sum1((kp - P) ** 2)
+    r = kp - P
+    d2 = (W[0, :] * r[0, :] ** 2 + W[3, :] * r[1, :] ** 2 + W[5, :] * r[2, :] ** 2
+          + 2 * (W[1, :] * r[0, :] * r[1, :] + W[2, :] * r[0, :] * r[2, :] + W[4, :] * r[1, :] * r[2, :]))
     r2 = opts.robust_m ** 2
-    cost = ca.sum2(W * r2 * ca.log(1 + d2 / r2))
+    cost = ca.sum2(r2 * ca.log(1 + d2 / r2))
     rot = x[3:]
     cost += opts.twist_prior * ca.sumsqr(rot)
     hid = [3 * j + a for j in np.flatnonzero(model.hidden) for a in range(3)]
@@ -369,7 +395,7 @@ def _solver(model: _Model, opts: FitOptions, F: int, free_scales: bool, smooth: 
     z = ca.MX.sym("z", nz)
     X = ca.reshape(z[: nx * F], nx, F)
     Pp = ca.MX.sym("P", 3, K * F)
-    Wp = ca.MX.sym("W", 1, K * F)
+    Wp = ca.MX.sym("W", 6, K * F)
     Bp = ca.MX.sym("base", 9, F)
     Sp = ca.MX.sym("s", G)
     S = z[nx * F:] if free_scales else Sp
@@ -419,7 +445,7 @@ def _solve(model: _Model, opts: FitOptions, points, weights, base, x0, *, scales
     free = scales is None
     solver = _solver(model, opts, F, free, smooth)
     P = np.nan_to_num(points).reshape(F * K, 3).T
-    Wt = weights.reshape(1, F * K)
+    Wt = weights.reshape(F * K, 6).T
     B = base.reshape(F, 9).T
     p = np.concatenate([P.ravel(order="F"), Wt.ravel(order="F"), B.ravel(order="F"), np.ones(G) if free else np.asarray(scales)])
     lbx = np.tile(model.lo, F)
@@ -466,7 +492,7 @@ def _initial_x(model: _Model, points, base, scales):
     return X0
 
 
-def fit_keypoints(points_world, n_views, confidence, layout: KeypointLayout, *, fps: float,
+def fit_keypoints(points_world, n_views, confidence, layout: KeypointLayout, *, fps: float, information=None,
                   skeleton: Skeleton | None = None, options: FitOptions | None = None, progress=None) -> KeypointFit:
     """Fit the default skeleton to triangulated keypoints of a take.
 
@@ -479,6 +505,10 @@ def fit_keypoints(points_world, n_views, confidence, layout: KeypointLayout, *, 
         What the K keypoints are.
     fps : float
         Frames per second of the output motion.
+    information : (F, K, 3, 3) float64, optional
+        Each point's information matrix from the triangulation (pixels^2 per metre^2,
+        :attr:`tracking.body.triangulate.Triangulation.information`): the data term then weighs
+        each point's error by it (a Mahalanobis distance, normalised), instead of isotropically.
     skeleton : Skeleton, optional
         Structure and rest proportions (default: ``default_skeleton()``); bone lengths are
         estimated from it by group scales.
@@ -503,7 +533,7 @@ def fit_keypoints(points_world, n_views, confidence, layout: KeypointLayout, *, 
         raise InputError(f"fit_keypoints: fps must be positive, got {fps}")
     model = _Model(sk, layout)
     have = np.isfinite(pts).all(-1) & (nv >= 2)
-    wts = np.where(have, _view_weights(nv, conf), 0.0)
+    wts = _point_weights(have, nv, conf, information)
     # a frame is fitted when it has enough keypoints, hips or shoulders among them
     anchors = [layout.index(n) for n in ("LHip", "RHip", "LShoulder", "RShoulder", "left_hip", "right_hip",
                                           "left_shoulder", "right_shoulder") if n in layout.names]

@@ -177,7 +177,8 @@ def track_keypoints(take, rig: Rig, keypoints_dir: str | os.PathLike, *, start: 
         tri = triangulate(rig, pix, conf, threshold_px=threshold_px)
     mean_conf = np.where(tri.inliers, conf, 0.0).sum(axis=0) / np.maximum(tri.n_views, 1)
     t_tri = time.perf_counter() - t0
-    fit = fit_keypoints(tri.points_world, tri.n_views, mean_conf, layout, fps=fps, options=options, progress=progress)
+    fit = fit_keypoints(tri.points_world, tri.n_views, mean_conf, layout, fps=fps, information=tri.information,
+                        options=options, progress=progress)
     ok = np.isfinite(tri.residual_px)
     info = {
         "layout": layout.name,

@@ -44,12 +44,18 @@ class Triangulation:
     residual_px : (...) float64, RMS reprojection error over the inlier views, pixels (NaN if none)
     n_views : (...) int64, inlier views used
     inliers : (C, ...) bool, per camera whether its observation was used
+    information : (..., 3, 3) float64, pixels^2 per metre^2
+        ``J^T W J`` of the reprojection errors at the point over its inlier views (W: the
+        confidences): the inverse of its covariance for 1 px noise. Long and thin for two views
+        that look at the point from nearly opposite sides (depth along their common ray is barely
+        measured); zero where not triangulated.
     """
 
     points_world: np.ndarray
     residual_px: np.ndarray
     n_views: np.ndarray
     inliers: np.ndarray
+    information: np.ndarray
 
 
 def default_threshold_px(rig: Rig) -> float:
@@ -85,23 +91,30 @@ def _reproject(R, t, f, X, xy):
     return np.hypot(ex, ey), z
 
 
+def _normal_equations(R, t, f, X, xy, w):
+    """Gauss-Newton normal equations of the weighted pixel-scaled reprojection error at X (N, 3):
+    H (N, 3, 3) (pixels^2 per metre^2: the point's information) and g (N, 3)."""
+    xy = np.nan_to_num(xy)
+    Xc = R @ X.T + t[:, :, None]  # (C, 3, N)
+    z = Xc[:, 2]
+    ok = (w > 0) & (z > 1e-6)
+    ww = np.where(ok, w, 0.0)
+    iz = 1.0 / np.where(ok, z, 1.0)
+    u, v = Xc[:, 0] * iz, Xc[:, 1] * iz
+    # d(u, v)/dX = (1/z) ([R0; R1] - (u, v) R2), scaled by the focal lengths and the weight
+    Ju = (R[:, None, 0, :] - u[..., None] * R[:, None, 2, :]) * (iz * f[:, :1] * ww)[..., None]  # (C, N, 3)
+    Jv = (R[:, None, 1, :] - v[..., None] * R[:, None, 2, :]) * (iz * f[:, 1:] * ww)[..., None]
+    ru = (u - xy[..., 0]) * f[:, :1] * ww
+    rv = (v - xy[..., 1]) * f[:, 1:] * ww
+    H = (Ju[..., :, None] * Ju[..., None, :] + Jv[..., :, None] * Jv[..., None, :]).sum(axis=0)
+    g = (Ju * ru[..., None] + Jv * rv[..., None]).sum(axis=0)
+    return H, g
+
+
 def _gauss_newton(R, t, f, X, xy, w):
     """A few Gauss-Newton steps on the weighted pixel-scaled reprojection error. X (N, 3)."""
-    xy = np.nan_to_num(xy)
     for _ in range(_GN_ITERATIONS):
-        Xc = R @ X.T + t[:, :, None]  # (C, 3, N)
-        z = Xc[:, 2]
-        ok = (w > 0) & (z > 1e-6)
-        ww = np.where(ok, w, 0.0)
-        iz = 1.0 / np.where(ok, z, 1.0)
-        u, v = Xc[:, 0] * iz, Xc[:, 1] * iz
-        # d(u, v)/dX = (1/z) ([R0; R1] - (u, v) R2), scaled by the focal lengths and the weight
-        Ju = (R[:, None, 0, :] - u[..., None] * R[:, None, 2, :]) * (iz * f[:, :1] * ww)[..., None]  # (C, N, 3)
-        Jv = (R[:, None, 1, :] - v[..., None] * R[:, None, 2, :]) * (iz * f[:, 1:] * ww)[..., None]
-        ru = (u - xy[..., 0]) * f[:, :1] * ww
-        rv = (v - xy[..., 1]) * f[:, 1:] * ww
-        H = (Ju[..., :, None] * Ju[..., None, :] + Jv[..., :, None] * Jv[..., None, :]).sum(axis=0)  # (N, 3, 3)
-        g = (Ju * ru[..., None] + Jv * rv[..., None]).sum(axis=0)
+        H, g = _normal_equations(R, t, f, X, xy, w)
         good = np.isfinite(H).all(axis=(1, 2)) & np.isfinite(g).all(axis=1) & np.isfinite(X).all(axis=1)
         H = H[good] + (1e-9 * np.trace(H[good], axis1=1, axis2=2) + 1e-12)[:, None, None] * np.eye(3)
         step = np.zeros_like(X)
@@ -204,4 +217,7 @@ def triangulate(rig: Rig, pixels, confidence=None, *, threshold_px: float | None
     res = np.where(good, res, np.nan)
     inl[:, ~good] = False
     n_views = np.where(good, n_views, 0)
-    return Triangulation(X.reshape(*shape, 3), res.reshape(shape), n_views.reshape(shape), inl.reshape(C, *shape))
+    info, _ = _normal_equations(R, t, f, np.nan_to_num(X), xy, np.where(inl, w, 0.0))
+    info[~good] = 0.0
+    return Triangulation(X.reshape(*shape, 3), res.reshape(shape), n_views.reshape(shape), inl.reshape(C, *shape),
+                         info.reshape(*shape, 3, 3))
