@@ -60,3 +60,23 @@ def test_missing_views_and_gating(rig):
     assert np.isnan(tr2.points_world[:10]).all()
     with pytest.raises(ShapeError):
         triangulate(rig, q[:3])
+
+
+def test_information_is_thin_along_the_ray_two_opposite_cameras_share(rig):
+    """Cameras 0 and 2 face each other across the ring: depth along their common ray is barely measured."""
+    X = np.array([[0.0, 1.0, 0.0]])
+    q = _observe(rig, X)
+    q[[1, 3]] = np.nan
+    tr = triangulate(rig, q)
+    w, v = np.linalg.eigh(tr.information[0])
+    axis = rig[0].center_world - rig[2].center_world
+    axis /= np.linalg.norm(axis)
+    assert abs(v[:, 0] @ axis) > 0.9 and w[0] < 0.05 * w[2]
+    full = triangulate(rig, _observe(rig, X))
+    assert np.linalg.eigvalsh(full.information[0])[0] > 10 * w[0]  # four views: well measured every way
+    # the information is the inverse covariance: 1 px of noise moves the point by about sqrt(diag(inv))
+    rng = np.random.default_rng(5)
+    many = np.repeat(_observe(rig, X), 400, axis=1) + rng.normal(0, 1.0, (4, 400, 2))
+    spread = triangulate(rig, many).points_world
+    np.testing.assert_allclose(np.cov(spread.T), np.linalg.inv(full.information[0]), rtol=0.35,
+                               atol=0.1 * np.abs(np.linalg.inv(full.information[0])).max())
