@@ -16,6 +16,10 @@ The mapping (BODY_25 index: name -> definition)::
      11/14 R/LAnkle   r_/l_ankle                 21/24 L/RHeel    l_/r_ankle + (0, -0.050, -0.060)
      19/22 L/RBigToe  l_/r_toe + (-/+0.015, 0, 0.055)   20/23 L/RSmallToe  l_/r_toe + (+/-0.035, 0, 0.030)
 
+BODY_25B (OpenPose's experimental model, Pose2Sim's default) has COCO-17's keypoints first, then
+UpperNeck ``head + (0, -0.030, 0.030)``, HeadTop ``head + (0, 0.140, 0.020)`` and the same six foot
+keypoints.
+
 (``head`` is the joint at the base of the skull; ``toe`` the ball of the foot.) COCO-18 is BODY_25's
 first 19 keypoints without MidHip, reordered as OpenPose's COCO model writes them; COCO-17 drops the
 neck too. The synthetic takes' truth keypoints are made with exactly these definitions, so the
@@ -43,6 +47,7 @@ __all__ = [
     "BODY_25",
     "COCO_18",
     "COCO_17",
+    "BODY_25B",
     "layout_points",
     "skeleton_scale",
     "layout_terms",
@@ -138,7 +143,18 @@ _COCO_17 = (("nose", "Nose"), ("left_eye", "LEye"), ("right_eye", "REye"), ("lef
 COCO_17 = KeypointLayout("COCO_17", tuple(n for n, _ in _COCO_17), tuple(_B25[b] for _, b in _COCO_17))
 """The COCO person keypoints (17, as in COCO annotations and results)."""
 
-LAYOUTS: dict[str, KeypointLayout] = {lay.name: lay for lay in (BODY_25, COCO_18, COCO_17)}
+_BODY_25B = tuple(_COCO_17[i][1] for i in range(17)) + ("UpperNeck", "HeadTop", "LBigToe", "LSmallToe", "LHeel",
+                                                        "RBigToe", "RSmallToe", "RHeel")
+_B25B_EXTRA = {
+    "UpperNeck": _off("head", (0.0, -0.030, 0.030)),  # MPII's "upper neck": the top of the neck, under the chin
+    "HeadTop": _off("head", (0.0, 0.140, 0.020)),  # the vertex
+}
+BODY_25B = KeypointLayout("BODY_25B", _BODY_25B,
+                          tuple(_B25B_EXTRA.get(n, _B25.get(n)) for n in _BODY_25B))
+"""OpenPose's experimental BODY_25B model (25 keypoints: COCO-17's, upper neck, head top, six on the feet),
+the model Pose2Sim uses; as many keypoints as BODY_25 in another order."""
+
+LAYOUTS: dict[str, KeypointLayout] = {lay.name: lay for lay in (BODY_25, BODY_25B, COCO_18, COCO_17)}
 """Layouts by name."""
 
 _LEG_175 = 0.83  # hip -> knee -> ankle of the default skeleton at 1.75 m

@@ -3,14 +3,15 @@
 A keypoint folder (``track body --keypoints DIR``) holds, for each camera of the rig, either
 
 - ``DIR/<camera>/``: OpenPose's ``--write_json`` output for that camera's video, one file per
-  frame named ``<anything>_<frame, 12 digits>_keypoints.json`` (OpenPose names them after the
-  video: ``cam0_000000000000_keypoints.json``), each::
+  frame, its frame number the last number in its name (OpenPose names them after the video,
+  ``cam0_000000000000_keypoints.json``; Pose2Sim keeps ``cam01.0000.json``; files named unlike
+  the folder's frames are left out and listed), each::
 
       {"version": 1.3, "people": [{"person_id": [-1], "pose_keypoints_2d": [x, y, c] * K,
                                    "face_keypoints_2d": [], "hand_left_keypoints_2d": [], ...}]}
 
-  with K = 25 (BODY_25) or 18 (COCO-18), pixels of the video frame, ``x = y = c = 0`` for a
-  keypoint not found; or
+  with K = 25 (BODY_25, or BODY_25B: told apart by where keypoint 1 lies, or given) or 18
+  (COCO-18), pixels of the video frame, ``x = y = c = 0`` for a keypoint not found; or
 - ``DIR/<camera>.json``: COCO-17 keypoints, either a results list ``[{"image_id", "category_id",
   "keypoints": [x, y, s] * 17, "score"}]`` or an annotations document ``{"images": [...],
   "annotations": [{"image_id", "keypoints": [x, y, v] * 17, ...}]}`` (``v``: 0 not labelled,
@@ -29,14 +30,14 @@ import json
 import os
 import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from capture.errors import CameraError, FileFormatError, InputError
 from capture.jsonfile import atomic_write_bytes
-from tracking.body.keypoint_layouts import BODY_25, COCO_17, COCO_18, KeypointLayout
+from tracking.body.keypoint_layouts import BODY_25, BODY_25B, COCO_17, COCO_18, KeypointLayout
 
 __all__ = [
     "CameraKeypoints",
@@ -48,7 +49,7 @@ __all__ = [
 ]
 
 OPENPOSE_VERSION = 1.3
-_OPENPOSE_FILE = re.compile(r"^(.*)_(\d+)_keypoints\.json$")
+_LAST_NUMBER = re.compile(r"^(.*?)(\d+)(\D*)$")
 _BY_COUNT = {25: BODY_25, 18: COCO_18}
 _EMPTY_FIELDS = ("face_keypoints_2d", "hand_left_keypoints_2d", "hand_right_keypoints_2d", "pose_keypoints_3d",
                  "face_keypoints_3d", "hand_left_keypoints_3d", "hand_right_keypoints_3d")
@@ -67,12 +68,15 @@ class CameraKeypoints:
         (0 where missing). Frames without a file are absent.
     source : str
         The folder or file read.
+    ignored : tuple of str
+        Files of the folder left out: named unlike its frames (stray files).
     """
 
     camera: str
     layout: KeypointLayout
     people: Mapping[int, np.ndarray]
     source: str
+    ignored: tuple[str, ...] = ()
 
     @property
     def frames(self) -> list[int]:
@@ -131,33 +135,78 @@ def _load(path: Path):
         raise FileFormatError(path, f"not valid JSON ({e}); re-run the detector or remove the file") from None
 
 
-def read_openpose_dir(folder: str | os.PathLike, camera: str | None = None) -> CameraKeypoints:
-    """Read a folder of OpenPose ``*_keypoints.json`` files (one camera).
+def _frame_files(folder: Path) -> tuple[dict[int, Path], list[str]]:
+    """The folder's per-frame JSON files by frame, and the names of the others.
+
+    A file's frame is the last run of digits in its name (``cam0_000000000012_keypoints.json``,
+    ``cam01.0012.json``); the files named alike (same text around that number) that are most numerous
+    are the frames, others (stray files of another naming) are left out and listed.
+    """
+    groups: dict[tuple[str, str], dict[int, Path]] = {}
+    for p in sorted(folder.iterdir()) if folder.is_dir() else []:
+        if not p.is_file() or p.suffix.lower() != ".json":
+            continue
+        m = _LAST_NUMBER.match(p.name)
+        if not m:
+            continue
+        g = groups.setdefault((m.group(1), m.group(3)), {})
+        f = int(m.group(2))
+        if f in g:
+            raise FileFormatError(p, f"a second file for frame {f} (also {g[f].name}); keep one per frame")
+        g[f] = p
+    if not groups:
+        return {}, []
+    key = max(groups, key=lambda k: (len(groups[k]), k[1].endswith("_keypoints.json")))
+    others = sorted(p.name for k, g in groups.items() if k != key for p in g.values())
+    return groups[key], others
+
+
+def _detect_25(people: list[np.ndarray]) -> KeypointLayout:
+    """BODY_25 or BODY_25B for 25-keypoint detections (pooled over frames, or cameras).
+
+    BODY_25's keypoint 1 (Neck) is the midpoint of 2 and 5 (the shoulders) and 8 (MidHip) that of 9
+    and 12 (the hips); in BODY_25B those are eyes, a shoulder, an elbow, a wrist and a hip, which
+    are not midpoints of each other. BODY_25 when the median offset from the midpoint is under a
+    quarter of the pair's spacing for either relation that could be measured.
+    """
+    found = []
+    for mid, a, b in ((1, 2, 5), (8, 9, 12)):
+        ratios = []
+        for arr in people:
+            ok = (arr[:, [mid, a, b], 2] > 0).all(axis=1)
+            for p in arr[ok]:
+                width = np.linalg.norm(p[a, :2] - p[b, :2])
+                if width > 1.0:
+                    ratios.append(np.linalg.norm(p[mid, :2] - 0.5 * (p[a, :2] + p[b, :2])) / width)
+        if ratios:
+            found.append(float(np.median(ratios)))
+    return BODY_25B if found and min(found) > 0.25 else BODY_25
+
+
+def read_openpose_dir(folder: str | os.PathLike, camera: str | None = None, *,
+                      layout: KeypointLayout | None = None) -> CameraKeypoints:
+    """Read a folder of OpenPose JSON files, one per frame (one camera).
 
     Parameters
     ----------
     folder : path-like
     camera : str, optional
         The camera's name (default: the folder's name).
+    layout : KeypointLayout, optional
+        What the keypoints are. Default: by their count, 18 COCO-18, 25 BODY_25 or BODY_25B (told
+        apart by where keypoint 1 lies: between the shoulders, BODY_25's neck, or not).
 
     Raises
     ------
     FileFormatError
         No keypoint file, a file that does not parse, a person with another keypoint count than
-        the folder's (BODY_25: 25, COCO-18: 18), two files for one frame.
+        the folder's (or the layout's), two files for one frame.
     """
     folder = Path(folder)
-    files = {}
-    for p in sorted(folder.iterdir()) if folder.is_dir() else []:
-        m = _OPENPOSE_FILE.match(p.name)
-        if m and p.is_file():
-            f = int(m.group(2))
-            if f in files:
-                raise FileFormatError(p, f"a second file for frame {f} (also {files[f].name}); keep one per frame")
-            files[f] = p
+    files, others = _frame_files(folder)
     if not files:
-        raise FileFormatError(folder, "no OpenPose keypoint files (<name>_<frame>_keypoints.json) in this folder")
-    layout: KeypointLayout | None = None
+        raise FileFormatError(folder, "no keypoint files (<name>_<frame>_keypoints.json, one per frame) in this folder")
+    K = None if layout is None else layout.n_keypoints
     people = {}
     for f, p in sorted(files.items()):
         doc = _load(p)
@@ -168,18 +217,18 @@ def read_openpose_dir(folder: str | os.PathLike, camera: str | None = None) -> C
             flat = person.get("pose_keypoints_2d") if isinstance(person, dict) else None
             if flat is None:
                 raise FileFormatError(p, "missing", field=f"people[{i}].pose_keypoints_2d")
-            if layout is None:
-                if not isinstance(flat, list) or len(flat) // 3 not in _BY_COUNT or len(flat) % 3:
+            if K is None:
+                if not isinstance(flat, list) or len(flat) % 3 or len(flat) // 3 not in _BY_COUNT:
                     raise FileFormatError(p, f"{len(flat) if isinstance(flat, list) else flat!r} values: expected 75 "
-                                          "(BODY_25) or 54 (COCO-18)", field=f"people[{i}].pose_keypoints_2d")
-                layout = _BY_COUNT[len(flat) // 3]
-            frame_people.append(_to_people(flat, layout.n_keypoints, p, f"people[{i}].pose_keypoints_2d"))
+                                          "(BODY_25, BODY_25B) or 54 (COCO-18)", field=f"people[{i}].pose_keypoints_2d")
+                K = len(flat) // 3
+            frame_people.append(_to_people(flat, K, p, f"people[{i}].pose_keypoints_2d"))
         people[f] = frame_people
-    if layout is None:  # nobody was ever detected: keep the frames (all empty) as BODY_25
-        layout = BODY_25
-    K = layout.n_keypoints
+    K = 25 if K is None else K  # nobody was ever detected: keep the frames (all empty)
     arrays = {f: np.array(v).reshape(len(v), K, 3) for f, v in people.items()}
-    return CameraKeypoints(camera or folder.name, layout, arrays, str(folder))
+    if layout is None:
+        layout = COCO_18 if K == 18 else _detect_25(list(arrays.values()))
+    return CameraKeypoints(camera or folder.name, layout, arrays, str(folder), tuple(others))
 
 
 def read_coco_keypoints(path: str | os.PathLike, camera: str | None = None) -> CameraKeypoints:
@@ -224,7 +273,8 @@ def read_coco_keypoints(path: str | os.PathLike, camera: str | None = None) -> C
     return CameraKeypoints(camera or path.stem, COCO_17, arrays, str(path))
 
 
-def read_keypoints_dir(folder: str | os.PathLike, cameras: Sequence[str]) -> dict[str, CameraKeypoints]:
+def read_keypoints_dir(folder: str | os.PathLike, cameras: Sequence[str], *,
+                       layout: KeypointLayout | None = None) -> dict[str, CameraKeypoints]:
     """Read every camera's keypoints from ``folder`` (``<camera>/`` or ``<camera>.json``).
 
     Parameters
@@ -232,6 +282,8 @@ def read_keypoints_dir(folder: str | os.PathLike, cameras: Sequence[str]) -> dic
     folder : path-like
     cameras : sequence of str
         The rig's camera names.
+    layout : KeypointLayout, optional
+        What OpenPose files hold (default: detected, see :func:`read_openpose_dir`).
 
     Returns
     -------
@@ -273,7 +325,11 @@ def read_keypoints_dir(folder: str | os.PathLike, cameras: Sequence[str]) -> dic
     for name in cameras:
         if name in entries:
             p = entries[name]
-            out[name] = read_openpose_dir(p, name) if p.is_dir() else read_coco_keypoints(p, name)
+            out[name] = read_openpose_dir(p, name, layout=layout) if p.is_dir() else read_coco_keypoints(p, name)
+    if layout is None and {k.layout.name for k in out.values()} == {"BODY_25", "BODY_25B"}:
+        # told apart per camera, a camera that saw little may guess wrong: decide on all of them
+        pooled = _detect_25([a for k in out.values() for a in k.people.values()])
+        out = {c: replace(k, layout=pooled) for c, k in out.items()}
     layouts = {k.layout.name for k in out.values()}
     if len(layouts) > 1:
         raise CameraError(f"{folder}: the cameras' keypoints use different layouts "

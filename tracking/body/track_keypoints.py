@@ -22,6 +22,7 @@ import numpy as np
 from calibration.rig import Rig
 from capture.errors import CameraError, InputError
 from tracking.body.fit_keypoints import FitOptions, fit_keypoints
+from tracking.body.keypoint_layouts import KeypointLayout
 from tracking.body.keypoints_io import CameraKeypoints, read_keypoints_dir
 from tracking.body.motion import Motion
 from tracking.body.triangulate import triangulate
@@ -97,7 +98,8 @@ def keypoint_observations(rig: Rig, keypoints: Mapping[str, CameraKeypoints], fr
 def track_keypoints(take, rig: Rig, keypoints_dir: str | os.PathLike, *, start: int = 0, end: int | None = None,
                     progress: Callable[[int, int], None] | None = None, fps: float | None = None,
                     pixel_offsets: Mapping[str, tuple[float, float]] | None = None, threshold_px: float | None = None,
-                    options: FitOptions | None = None) -> tuple[Motion, np.ndarray, np.ndarray, dict]:
+                    layout: KeypointLayout | None = None, options: FitOptions | None = None
+                    ) -> tuple[Motion, np.ndarray, np.ndarray, dict]:
     """Track the body from 2D keypoints of several calibrated cameras.
 
     Parameters
@@ -120,6 +122,8 @@ def track_keypoints(take, rig: Rig, keypoints_dir: str | os.PathLike, *, start: 
         Where a camera's video is a crop of its calibrated image (see :func:`keypoint_observations`).
     threshold_px : float, optional
         Triangulation inlier threshold (default :func:`tracking.body.triangulate.default_threshold_px`).
+    layout : KeypointLayout, optional
+        What the OpenPose files hold (default: detected; BODY_25 and BODY_25B have the same count).
     options : FitOptions, optional
 
     Returns
@@ -156,7 +160,7 @@ def track_keypoints(take, rig: Rig, keypoints_dir: str | os.PathLike, *, start: 
         if fps is None or not np.isfinite(fps) or fps <= 0:
             raise InputError("track_keypoints: give the frame rate (fps) when there is no take")
         offsets = {c: 0 for c in rig.names}
-    kp = read_keypoints_dir(keypoints_dir, rig.names)
+    kp = read_keypoints_dir(keypoints_dir, rig.names, layout=layout)
     if len(kp) < 2:
         raise CameraError(f"{keypoints_dir}: keypoints for only {', '.join(kp)}; triangulation needs two or more cameras "
                           f"of the rig ({', '.join(rig.names)})")
@@ -184,6 +188,7 @@ def track_keypoints(take, rig: Rig, keypoints_dir: str | os.PathLike, *, start: 
         "layout": layout.name,
         "frames": [int(start), int(stop)],
         "cameras_with_keypoints": list(kp),
+        "ignored_files": {c: list(k.ignored) for c, k in kp.items() if k.ignored},
         "counts": counts,
         "triangulation": {
             "points": int(ok.sum()), "of": int(ok.size),

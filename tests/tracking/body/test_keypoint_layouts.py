@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from capture.errors import InputError, ShapeError
-from tracking.body.keypoint_layouts import BODY_25, COCO_17, COCO_18, LAYOUTS, layout_points, layout_terms, skeleton_scale
+from tracking.body.keypoint_layouts import BODY_25, BODY_25B, COCO_17, COCO_18, LAYOUTS, layout_points, layout_terms, skeleton_scale
 from tracking.body.kinematics import global_transforms
 from tracking.body.quaternion import quat_from_axis_angle
 from tracking.body.skeleton import default_skeleton
@@ -36,8 +36,9 @@ def test_layouts_agree_on_shared_keypoints_and_scale_with_the_skeleton():
     for n, p in zip(COCO_18.names, layout_points(COCO_18, sk, T)):
         np.testing.assert_array_equal(p, b25[n])
     c17 = layout_points(COCO_17, sk, T)
+    np.testing.assert_array_equal(layout_points(BODY_25B, sk, T)[:17], c17)  # BODY_25B starts with COCO-17
     np.testing.assert_array_equal(c17[COCO_17.index("left_hip")], b25["LHip"])
-    assert (BODY_25.n_keypoints, COCO_18.n_keypoints, COCO_17.n_keypoints) == (25, 18, 17) and set(LAYOUTS) == {"BODY_25", "COCO_18", "COCO_17"}
+    assert (BODY_25.n_keypoints, COCO_18.n_keypoints, COCO_17.n_keypoints) == (25, 18, 17) and set(LAYOUTS) == {"BODY_25", "BODY_25B", "COCO_18", "COCO_17"}
     _, w, off = layout_terms(BODY_25, sk)
     np.testing.assert_allclose(w.sum(axis=1), 1.0)
     np.testing.assert_allclose(off[BODY_25.index("Nose"), 0], np.array([0.0, -0.02, 0.115]) * 1.5 / 1.75)

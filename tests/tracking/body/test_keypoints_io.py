@@ -15,9 +15,20 @@ from tracking.body.keypoints_io import (
 )
 
 
-def _people(K=25, P=1, seed=0):
+def _people(K=25, P=1, seed=0, layout=None):
+    """P people standing side by side, the layout's keypoints seen from the front (pixels), keypoint 3 not found."""
+    from tracking.body.keypoint_layouts import BODY_25, COCO_17, COCO_18, layout_points
+    from tracking.body.kinematics import global_transforms
+    from tracking.body.skeleton import default_skeleton
+
+    lay = layout or {25: BODY_25, 18: COCO_18, 17: COCO_17}[K]
+    sk = default_skeleton()
+    rot = np.tile([0.0, 0.0, 0.0, 1.0], (1, sk.n_joints, 1))
+    pts = layout_points(lay, sk, global_transforms(sk, np.array([[0.0, 0.95, 0.0]]), rot))[0]
     rng = np.random.default_rng(seed)
-    a = np.concatenate([rng.uniform(0, 640, (P, K, 2)), rng.uniform(0.1, 1, (P, K, 1))], axis=2)
+    a = np.stack([np.concatenate([np.stack([320 - 200 * pts[:, 0] + 150 * i, 420 - 200 * pts[:, 1]], axis=1)
+                                  + rng.normal(0, 1.0, (lay.n_keypoints, 2)),
+                                  rng.uniform(0.1, 1, (lay.n_keypoints, 1))], axis=1) for i in range(P)])
     a[:, 3] = [0.0, 0.0, 0.0]
     return a
 
@@ -41,6 +52,15 @@ def test_openpose_round_trip_and_layout_detection(tmp_path):
     # COCO-18 files are told apart by their count
     write_openpose_frame(tmp_path / "c18" / openpose_filename("x", 0), _people(K=18))
     assert read_openpose_dir(tmp_path / "c18").layout.name == "COCO_18"
+    # BODY_25B has as many keypoints as BODY_25: told apart by where keypoint 1 lies, or given
+    from tracking.body.keypoint_layouts import BODY_25, BODY_25B
+
+    for i in range(3):  # Pose2Sim's names, and a stray file of another naming
+        write_openpose_frame(tmp_path / "b" / f"cam01.{i:04d}.json", _people(layout=BODY_25B, seed=i))
+    write_openpose_frame(tmp_path / "b" / "del_000000_0.json", _people(layout=BODY_25B))
+    ck = read_openpose_dir(tmp_path / "b")
+    assert ck.layout is BODY_25B and ck.frames == [0, 1, 2] and ck.ignored == ("del_000000_0.json",)
+    assert read_openpose_dir(tmp_path / "b", layout=BODY_25).layout is BODY_25
 
 
 def test_coco_results_and_annotations(tmp_path):
