@@ -309,13 +309,16 @@ _SOLVERS: dict = {}
 _IPOPT_EXTRA: dict = {}
 # AMD ordering: on the block-banded KKT systems of a window (a dense block per frame, frames coupled
 # by the smoothness band) it runs 3-4x faster than MUMPS's automatic choice; a small initial barrier
-# suits a start near the solution (2026-12-22, walk4: 31 iterations, same result as tol 1e-8)
-_IPOPT = {"print_level": 0, "sb": "yes", "tol": 1e-5, "acceptable_tol": 1e-4, "mu_init": 1e-4, "mumps_pivot_order": 0}
+# suits a start near the solution, and the adaptive barrier update takes fewer iterations on
+# bone-direction-transferred motions (2026-12-22: walk4 30, bvh4 02_01 34 instead of 53; results
+# as with tol 1e-8)
+_IPOPT = {"print_level": 0, "sb": "yes", "tol": 1e-5, "acceptable_tol": 1e-4, "mu_init": 1e-4, "mu_strategy": "adaptive",
+          "mumps_pivot_order": 0}
 
 
-def _frame_functions(model: _Model, opts: FitOptions):
+def _frame_functions(model: _Model, opts: FitOptions, free_scales: bool):
     """SX functions of one frame: its data and prior energy, and that energy's Hessian with respect
-    to the frame's pose and the bone scales ``y = [x; s]`` (dense, (nx + G) x (nx + G))."""
+    to the frame's pose, and the bone scales when they are free (``y = [x; s]``, dense)."""
     ca = model.ca
     K, G = model.K, len(model.groups)
     x = ca.SX.sym("x", model.nx)
@@ -337,7 +340,7 @@ def _frame_functions(model: _Model, opts: FitOptions):
     sp, ch = model.sk.index("spine"), model.sk.index("chest")
     a, b = rot[3 * sp: 3 * sp + 3], rot[3 * ch: 3 * ch + 3]
     cost += opts.spine_prior * ca.sumsqr(a - b) + opts.bend_prior * ca.sumsqr(a + b)
-    y = ca.vertcat(x, s)
+    y = ca.vertcat(x, s) if free_scales else x
     H = ca.densify(ca.hessian(cost, y)[0])
     args = [x, base, s, P, W]
     return ca.Function("frame_cost", args, [cost]), ca.Function("frame_hess", args, [H])
@@ -399,7 +402,7 @@ def _solver(model: _Model, opts: FitOptions, F: int, free_scales: bool, smooth: 
     Bp = ca.MX.sym("base", 9, F)
     Sp = ca.MX.sym("s", G)
     S = z[nx * F:] if free_scales else Sp
-    fcost, fhess = _frame_functions(model, opts)
+    fcost, fhess = _frame_functions(model, opts, free_scales)
     args = (X, Bp, ca.repmat(S, 1, F), Pp, Wp)  # map() takes frames side by side
     cost = ca.sum2(fcost.map(F)(*args))
     Hs = None
@@ -415,7 +418,7 @@ def _solver(model: _Model, opts: FitOptions, F: int, free_scales: bool, smooth: 
         cost += 1e-3 * ca.sumsqr(ca.DM(M) @ S)
     p = ca.vertcat(ca.vec(Pp), ca.vec(Wp), ca.vec(Bp), Sp)
     # the Hessian of the Lagrangian, assembled
-    Hf = ca.horzsplit(fhess.map(F)(*args), nx + G)  # F blocks of (nx + G)^2
+    Hf = ca.horzsplit(fhess.map(F)(*args), nx + (G if free_scales else 0))  # F blocks, (nx [+ G])^2
     xx = ca.diagcat(*[h[:nx, :nx] for h in Hf])
     if free_scales:
         xs = ca.vertcat(*[h[:nx, nx:] for h in Hf])
