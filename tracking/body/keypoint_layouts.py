@@ -27,9 +27,13 @@ keypoint fit is unbiased on them. On a real detector's output they are biased wh
 keypoint is not the anatomical joint: COCO-style hips are annotated at the outside of the hip
 (2-4 cm lateral and above the hip joint centre), shoulders at the top of the shoulder (acromion,
 2-4 cm above and outside the glenohumeral centre), and OpenPose's Neck is the shoulders' midpoint,
-the same definition as here. The fit states this by reporting per-keypoint mean residuals
-(:func:`tracking.body.fit_keypoints.fit_keypoints`'s info) and can estimate fixed per-keypoint
-offsets over the take.
+the same definition as here. Such a bias is not estimated: a fixed offset per keypoint cannot be
+told from the bone lengths from keypoints alone (hips marked 4 cm outside their joints fit as hips
+8 cm wider apart; tried on a synthetic walk, 2026-12-22, the offsets came out under a quarter of
+the truth and the hip scale took the rest). It shows in the fit's bone scales (BODY_25B on the
+Pose2Sim demo: hips 1.19, shoulders 0.87 of the default's) and in its per-keypoint mean residual,
+in the body frame, that :func:`tracking.body.fit_keypoints.fit_keypoints` reports
+(``info["keypoint_bias_m"]``).
 """
 
 from __future__ import annotations
