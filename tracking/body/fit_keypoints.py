@@ -306,6 +306,19 @@ def _point_weights(have, n_views, confidence, information):
 
 
 _SOLVERS: dict = {}
+_MODELS: dict = {}
+_CACHE_SIZE = 16  # solvers kept (a take needs two: bone lengths and windows)
+
+
+def _model(skeleton: Skeleton, layout: KeypointLayout) -> _Model:
+    """The symbolic model of a skeleton and layout, built once per process."""
+    key = (layout.name, layout.names, skeleton.joint_names, skeleton.parents, skeleton.rest_offsets_m.tobytes())
+    if key not in _MODELS:
+        if len(_MODELS) >= _CACHE_SIZE:
+            _MODELS.clear()
+            _SOLVERS.clear()
+        _MODELS[key] = _Model(skeleton, layout)
+    return _MODELS[key]
 _IPOPT_EXTRA: dict = {}
 # AMD ordering: on the block-banded KKT systems of a window (a dense block per frame, frames coupled
 # by the smoothness band) it runs 3-4x faster than MUMPS's automatic choice; a small initial barrier
@@ -392,6 +405,8 @@ def _solver(model: _Model, opts: FitOptions, F: int, free_scales: bool, smooth: 
     key = (id(model), opts, F, free_scales, smooth)
     if key in _SOLVERS:
         return _SOLVERS[key]
+    if len(_SOLVERS) >= _CACHE_SIZE:
+        _SOLVERS.clear()
     ca = model.ca
     K, G, nx = model.K, len(model.groups), model.nx
     nz = nx * F + (G if free_scales else 0)
@@ -534,7 +549,7 @@ def fit_keypoints(points_world, n_views, confidence, layout: KeypointLayout, *, 
     conf = np.asarray(confidence, dtype=np.float64).reshape(F, K)
     if not np.isfinite(fps) or fps <= 0:
         raise InputError(f"fit_keypoints: fps must be positive, got {fps}")
-    model = _Model(sk, layout)
+    model = _model(sk, layout)
     have = np.isfinite(pts).all(-1) & (nv >= 2)
     wts = _point_weights(have, nv, conf, information)
     # a frame is fitted when it has enough keypoints, hips or shoulders among them
