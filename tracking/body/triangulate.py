@@ -45,8 +45,9 @@ class Triangulation:
     n_views : (...) int64, inlier views used
     inliers : (C, ...) bool, per camera whether its observation was used
     information : (..., 3, 3) float64, pixels^2 per metre^2
-        ``J^T W J`` of the reprojection errors at the point over its inlier views (W: the
-        confidences): the inverse of its covariance for 1 px noise. Long and thin for two views
+        ``J^T W J`` of the reprojection errors at the point over its inlier views (each view's
+        rows scaled by its confidence, so W holds their squares): the inverse of its covariance
+        for 1 px noise (with confidences 1). Long and thin for two views
         that look at the point from nearly opposite sides (depth along their common ray is barely
         measured); zero where not triangulated.
     """
