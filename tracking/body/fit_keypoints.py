@@ -131,8 +131,8 @@ class KeypointFit:
         Fraction of the layout's keypoints used, times ``exp(-median residual / 3 cm)``.
     residual_m : (F, K) float64, metres
         Distance from each triangulated keypoint to the fitted model's (NaN where none).
-    scales : dict group -> float
-        Bone-length scales (1 = the default 1.75 m skeleton).
+    scales : dict group -> float or None
+        Bone-length scales (1 = the default 1.75 m skeleton); None when no frame could be fitted.
     info : dict
         Timings, iterations, per-keypoint mean residual vectors in the body frame (the layout's
         bias against this skeleton), solver status per window.
@@ -567,7 +567,7 @@ def fit_keypoints(points_world, n_views, confidence, layout: KeypointLayout, *, 
     if usable.sum() == 0:
         info["reason"] = f"no frame has {opts.min_keypoints} triangulated keypoints with both hips or both shoulders"
         return KeypointFit(nan_motion, np.zeros(F, bool), np.zeros(F), np.full((F, K), np.nan),
-                           {g: float("nan") for g in model.groups}, info)
+                           {g: None for g in model.groups}, info)
     base = _base_orientations(pts, layout, enough & pairs_ok)
     # 1. bone lengths from the best-seen frames (spread over the take)
     t0 = time.perf_counter()
@@ -625,7 +625,9 @@ def fit_keypoints(points_world, n_views, confidence, layout: KeypointLayout, *, 
     mask = have & tracked[:, None]
     with np.errstate(invalid="ignore"):
         bias = np.array([diff[mask[:, k], k].mean(axis=0) if mask[:, k].any() else np.full(3, np.nan) for k in range(K)])
-    info["keypoint_bias_m"] = {n: [round(float(v), 4) for v in b] for n, b in zip(layout.names, bias)}
+    # JSON-ready: a keypoint never seen in a tracked frame has no bias (None)
+    info["keypoint_bias_m"] = {n: ([round(float(v), 4) for v in b] if np.isfinite(b).all() else None)
+                               for n, b in zip(layout.names, bias)}
     info["seconds"] = round(time.perf_counter() - t_start, 3)
     return KeypointFit(motion, tracked, confidence_f, np.where(tracked[:, None], res, np.nan),
                        {g: float(v) for g, v in zip(model.groups, scales)}, info)

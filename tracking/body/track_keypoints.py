@@ -22,7 +22,7 @@ import numpy as np
 from calibration.rig import Rig
 from capture.errors import CameraError, InputError
 from tracking.body.fit_keypoints import FitOptions, fit_keypoints
-from tracking.body.keypoint_layouts import KeypointLayout
+from tracking.body.keypoint_layouts import KeypointLayout, skeleton_scale
 from tracking.body.keypoints_io import CameraKeypoints, read_keypoints_dir
 from tracking.body.motion import Motion
 from tracking.body.triangulate import triangulate
@@ -136,7 +136,8 @@ def track_keypoints(take, rig: Rig, keypoints_dir: str | os.PathLike, *, start: 
     info : dict
         ``layout``, ``frames`` (first, end), per-camera ``counts``, ``triangulation`` (points
         triangulated, median residual px, views), ``fit`` (bone scales, solver statistics,
-        per-keypoint bias), ``untracked_frames``, ``seconds``.
+        per-keypoint bias), ``scales``, ``height_m`` (standing height of the fitted skeleton),
+        ``untracked_frames``, ``seconds``.
 
     Raises
     ------
@@ -198,10 +199,20 @@ def track_keypoints(take, rig: Rig, keypoints_dir: str | os.PathLike, *, start: 
         },
         "fit": {k: v for k, v in fit.info.items()},
         "scales": fit.scales,
+        "height_m": _standing_height(fit.motion.skeleton) if fit.tracked.any() else None,
         "untracked_frames": [int(t) for t in frames[~fit.tracked]],
         "seconds": round(time.perf_counter() - t0, 3),
     }
     return fit.motion, fit.tracked, fit.confidence, info
+
+
+def _standing_height(skeleton) -> float:
+    """Standing height of a default-structure skeleton, metres: ankle to skull base at rest, plus the
+    default skeleton's ankle height (0.07 m) and skull base to vertex (0.14 m) at its size."""
+    P = skeleton.rest_positions_m()
+    s = skeleton_scale(skeleton)
+    ankle = 0.5 * (P[skeleton.index("l_ankle"), 1] + P[skeleton.index("r_ankle"), 1])
+    return round(float(P[skeleton.index("head"), 1] - ankle + (0.07 + 0.14) * s), 4)
 
 
 def _fill_gaps(points):

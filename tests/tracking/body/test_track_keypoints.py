@@ -35,6 +35,7 @@ def test_walk_from_noisy_keypoints(take_dir):
     rig = read_rig(take_dir / "truth" / "rig.json")
     motion, tracked, conf, info = track_keypoints(take, rig, take_dir / "keypoints")
     assert motion.n_frames == 18 and tracked.all() and (conf > 0.4).all()
+    assert info["height_m"] == pytest.approx(1.75, abs=0.03)  # the synthetic walker is the default 1.75 m
     e = _mpjpe(motion, take_dir)
     assert np.median(e) < 0.015, np.median(e, axis=0)
     assert info["layout"] == "BODY_25" and info["triangulation"]["median_residual_px"] < 3.0
@@ -101,3 +102,20 @@ def test_several_people_in_a_view_are_told_apart(take_dir, tmp_path):
     motion, tracked, _, info = track_keypoints(take, rig, kp)
     assert info["counts"]["cam1"]["crowded"] == 18 and tracked.all()
     assert np.median(_mpjpe(motion, take_dir)) < 0.015
+
+
+def test_info_is_json_ready_when_a_keypoint_is_never_seen(take_dir, tmp_path):
+    """A keypoint no camera ever reports (here MidHip, dropped everywhere): body.json can still hold the info."""
+    from capture.jsonfile import write_json
+
+    rig = read_rig(take_dir / "truth" / "rig.json")
+    kp = tmp_path / "kp"
+    shutil.copytree(take_dir / "keypoints", kp)
+    for p in kp.rglob("*.json"):
+        doc = json.loads(p.read_text())
+        for person in doc["people"]:
+            person["pose_keypoints_2d"][24:27] = [0.0, 0.0, 0.0]  # BODY_25 keypoint 8, MidHip
+        p.write_text(json.dumps(doc))
+    motion, tracked, _, info = track_keypoints(Take.open(take_dir, require_videos=False), rig, kp)
+    assert tracked.all() and info["fit"]["keypoint_bias_m"]["MidHip"] is None
+    write_json(tmp_path / "info.json", {"format": "test", "version": 1, **info})  # refuses NaN
