@@ -19,11 +19,14 @@ Energy (metres^2):
 - smoothness: squared second differences (accelerations) over frames of the root's position and
   of every joint's rotation, weighted by (twice) the length of what the joint moves;
 - priors: small rotations for joints the keypoints cannot see (clavicles, wrists, toes without
-  foot keypoints) and spine and chest bending alike; a weak minimal-rotation prior on every joint,
-  which settles the twist a chain of positions leaves free, as a bone-direction transfer does.
+  foot keypoints); spine and chest bending alike, and little together (the pelvis's pitch, barely
+  seen by the hips it carries, would otherwise trade with theirs); a weak minimal-rotation prior on
+  every joint, which settles the twist a chain of positions leaves free, as a bone-direction
+  transfer does.
 
 Constraints (IPOPT bounds): joint limits on the Cayley vectors (``JOINT_LIMITS``: knees flex
-backwards only, spine and chest within 55 degrees, clavicles within 40, the rest within 160), and
+backwards, with at most 11 degrees of hyperextension; spine and chest within 55 degrees, clavicles
+within 40, the rest within 160), and
 bone scales within 0.6-1.5 of the default 1.75 m skeleton's.
 
 Bone lengths are estimated once per take from a subsample of its best-seen frames (poses and scales
