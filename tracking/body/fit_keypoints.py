@@ -11,16 +11,22 @@ other joint's relative to its parent; all as Cayley (Gibbs) vectors ``c`` with
 
 Energy (metres^2):
 
-- data: Cauchy-robust squared distances ``s^2 log(1 + |p_k - X_k|^2 / s^2)`` between each model
-  keypoint and its triangulated point, weighted by the number of views that saw it (2 views: 0.6,
-  3: 0.85, 4 or more: 1) and by its detection confidence;
-- smoothness: squared second differences (accelerations) of every joint's position over frames;
+- data: Cauchy-robust squared distances ``s^2 log(1 + d^2 / s^2)`` between each model keypoint
+  and its triangulated point, ``d^2 = r^T W r``: W the point's triangulation information matrix,
+  normalised (:func:`_point_weights`), so that a point is held where its views measured it and
+  free where they did not (two nearly opposite cameras fix little along their common ray); or,
+  without it, the identity weighted by the number of views and the detection confidence;
+- smoothness: squared second differences (accelerations) over frames of the root's position and
+  of every joint's rotation, weighted by (twice) the length of what the joint moves;
 - priors: small rotations for joints the keypoints cannot see (clavicles, wrists, toes without
-  foot keypoints) and spine and chest bending alike; a weak minimal-rotation prior on every joint,
-  which settles the twist a chain of positions leaves free, as a bone-direction transfer does.
+  foot keypoints); spine and chest bending alike, and little together (the pelvis's pitch, barely
+  seen by the hips it carries, would otherwise trade with theirs); a weak minimal-rotation prior on
+  every joint, which settles the twist a chain of positions leaves free, as a bone-direction
+  transfer does.
 
 Constraints (IPOPT bounds): joint limits on the Cayley vectors (``JOINT_LIMITS``: knees flex
-backwards only, spine and chest within 55 degrees, clavicles within 40, the rest within 160), and
+backwards, with at most 11 degrees of hyperextension; spine and chest within 55 degrees, clavicles
+within 40, the rest within 160), and
 bone scales within 0.6-1.5 of the default 1.75 m skeleton's.
 
 Bone lengths are estimated once per take from a subsample of its best-seen frames (poses and scales
@@ -128,8 +134,8 @@ class KeypointFit:
         Fraction of the layout's keypoints used, times ``exp(-median residual / 3 cm)``.
     residual_m : (F, K) float64, metres
         Distance from each triangulated keypoint to the fitted model's (NaN where none).
-    scales : dict group -> float
-        Bone-length scales (1 = the default 1.75 m skeleton).
+    scales : dict group -> float or None
+        Bone-length scales (1 = the default 1.75 m skeleton); None when no frame could be fitted.
     info : dict
         Timings, iterations, per-keypoint mean residual vectors in the body frame (the layout's
         bias against this skeleton), solver status per window.
@@ -275,34 +281,73 @@ def _base_orientations(points, layout: KeypointLayout, usable):
 # ----------------------------------------------------------------------------- problems
 
 
-def _view_weights(n_views, confidence):
-    n = np.asarray(n_views)
-    w = np.select([n >= 4, n == 3, n == 2], [1.0, _SEE_WEIGHT[3], _SEE_WEIGHT[2]], 0.0)
-    return w * np.clip(np.nan_to_num(confidence), 0.0, 1.0)
+_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+
+
+def _point_weights(have, n_views, confidence, information):
+    """(F, K, 6) upper triangles of each point's 3 x 3 weight in the data term.
+
+    With the triangulation's information matrices: each divided by the median isotropic
+    information of the points seen three or more times, so a typical well-seen point weighs about
+    the identity and a point two nearly opposite cameras saw barely counts along their common ray.
+    Without: the identity times a weight for the number of views (2: 0.6, 3: 0.85, 4+: 1) and the
+    detection confidence.
+    """
+    F, K = have.shape
+    if information is None:
+        n = np.asarray(n_views)
+        w = np.select([n >= 4, n == 3, n == 2], [1.0, _SEE_WEIGHT[3], _SEE_WEIGHT[2]], 0.0)
+        w = np.where(have, w * np.clip(np.nan_to_num(confidence), 0.0, 1.0), 0.0)
+        M = w[..., None, None] * np.eye(3)
+    else:
+        M = np.nan_to_num(np.asarray(information, dtype=np.float64).reshape(F, K, 3, 3))
+        iso = np.trace(M, axis1=-2, axis2=-1) / 3.0
+        ref = iso[have & (np.asarray(n_views) >= 3)]
+        ref = ref if ref.size else iso[have]
+        M = np.where(have[..., None, None], M / max(float(np.median(ref)) if ref.size else 1.0, 1e-12), 0.0)
+    return np.stack([M[..., a, b] for a, b in _UPPER], axis=-1)
 
 
 _SOLVERS: dict = {}
+_MODELS: dict = {}
+_CACHE_SIZE = 16  # solvers kept (a take needs two: bone lengths and windows)
+
+
+def _model(skeleton: Skeleton, layout: KeypointLayout) -> _Model:
+    """The symbolic model of a skeleton and layout, built once per process."""
+    key = (layout.name, layout.names, skeleton.joint_names, skeleton.parents, skeleton.rest_offsets_m.tobytes())
+    if key not in _MODELS:
+        if len(_MODELS) >= _CACHE_SIZE:
+            _MODELS.clear()
+            _SOLVERS.clear()
+        _MODELS[key] = _Model(skeleton, layout)
+    return _MODELS[key]
 _IPOPT_EXTRA: dict = {}
 # AMD ordering: on the block-banded KKT systems of a window (a dense block per frame, frames coupled
 # by the smoothness band) it runs 3-4x faster than MUMPS's automatic choice; a small initial barrier
-# suits a start near the solution (2026-12-22, walk4: 31 iterations, same result as tol 1e-8)
-_IPOPT = {"print_level": 0, "sb": "yes", "tol": 1e-5, "acceptable_tol": 1e-4, "mu_init": 1e-4, "mumps_pivot_order": 0}
+# suits a start near the solution, and the adaptive barrier update takes fewer iterations on
+# bone-direction-transferred motions (2026-12-22: walk4 30, bvh4 02_01 34 instead of 53; results
+# as with tol 1e-8)
+_IPOPT = {"print_level": 0, "sb": "yes", "tol": 1e-5, "acceptable_tol": 1e-4, "mu_init": 1e-4, "mu_strategy": "adaptive",
+          "mumps_pivot_order": 0}
 
 
-def _frame_functions(model: _Model, opts: FitOptions):
+def _frame_functions(model: _Model, opts: FitOptions, free_scales: bool):
     """SX functions of one frame: its data and prior energy, and that energy's Hessian with respect
-    to the frame's pose and the bone scales ``y = [x; s]`` (dense, (nx + G) x (nx + G))."""
+    to the frame's pose, and the bone scales when they are free (``y = [x; s]``, dense)."""
     ca = model.ca
     K, G = model.K, len(model.groups)
     x = ca.SX.sym("x", model.nx)
     base = ca.SX.sym("base", 9)
     s = ca.SX.sym("s", G)
     P = ca.SX.sym("P", 3, K)
-    W = ca.SX.sym("W", 1, K)
+    W = ca.SX.sym("W", 6, K)  # per keypoint the upper triangle of its 3 x 3 weight: xx xy xz yy yz zz
     kp, _ = model.f(x, base, s)
-    d2 = ca.sum1((kp - P) ** 2)
+    r = kp - P
+    d2 = (W[0, :] * r[0, :] ** 2 + W[3, :] * r[1, :] ** 2 + W[5, :] * r[2, :] ** 2
+          + 2 * (W[1, :] * r[0, :] * r[1, :] + W[2, :] * r[0, :] * r[2, :] + W[4, :] * r[1, :] * r[2, :]))
     r2 = opts.robust_m ** 2
-    cost = ca.sum2(W * r2 * ca.log(1 + d2 / r2))
+    cost = ca.sum2(r2 * ca.log(1 + d2 / r2))
     rot = x[3:]
     cost += opts.twist_prior * ca.sumsqr(rot)
     hid = [3 * j + a for j in np.flatnonzero(model.hidden) for a in range(3)]
@@ -311,7 +356,7 @@ def _frame_functions(model: _Model, opts: FitOptions):
     sp, ch = model.sk.index("spine"), model.sk.index("chest")
     a, b = rot[3 * sp: 3 * sp + 3], rot[3 * ch: 3 * ch + 3]
     cost += opts.spine_prior * ca.sumsqr(a - b) + opts.bend_prior * ca.sumsqr(a + b)
-    y = ca.vertcat(x, s)
+    y = ca.vertcat(x, s) if free_scales else x
     H = ca.densify(ca.hessian(cost, y)[0])
     args = [x, base, s, P, W]
     return ca.Function("frame_cost", args, [cost]), ca.Function("frame_hess", args, [H])
@@ -363,17 +408,19 @@ def _solver(model: _Model, opts: FitOptions, F: int, free_scales: bool, smooth: 
     key = (id(model), opts, F, free_scales, smooth)
     if key in _SOLVERS:
         return _SOLVERS[key]
+    if len(_SOLVERS) >= _CACHE_SIZE:
+        _SOLVERS.clear()
     ca = model.ca
     K, G, nx = model.K, len(model.groups), model.nx
     nz = nx * F + (G if free_scales else 0)
     z = ca.MX.sym("z", nz)
     X = ca.reshape(z[: nx * F], nx, F)
     Pp = ca.MX.sym("P", 3, K * F)
-    Wp = ca.MX.sym("W", 1, K * F)
+    Wp = ca.MX.sym("W", 6, K * F)
     Bp = ca.MX.sym("base", 9, F)
     Sp = ca.MX.sym("s", G)
     S = z[nx * F:] if free_scales else Sp
-    fcost, fhess = _frame_functions(model, opts)
+    fcost, fhess = _frame_functions(model, opts, free_scales)
     args = (X, Bp, ca.repmat(S, 1, F), Pp, Wp)  # map() takes frames side by side
     cost = ca.sum2(fcost.map(F)(*args))
     Hs = None
@@ -389,7 +436,7 @@ def _solver(model: _Model, opts: FitOptions, F: int, free_scales: bool, smooth: 
         cost += 1e-3 * ca.sumsqr(ca.DM(M) @ S)
     p = ca.vertcat(ca.vec(Pp), ca.vec(Wp), ca.vec(Bp), Sp)
     # the Hessian of the Lagrangian, assembled
-    Hf = ca.horzsplit(fhess.map(F)(*args), nx + G)  # F blocks of (nx + G)^2
+    Hf = ca.horzsplit(fhess.map(F)(*args), nx + (G if free_scales else 0))  # F blocks, (nx [+ G])^2
     xx = ca.diagcat(*[h[:nx, :nx] for h in Hf])
     if free_scales:
         xs = ca.vertcat(*[h[:nx, nx:] for h in Hf])
@@ -419,7 +466,7 @@ def _solve(model: _Model, opts: FitOptions, points, weights, base, x0, *, scales
     free = scales is None
     solver = _solver(model, opts, F, free, smooth)
     P = np.nan_to_num(points).reshape(F * K, 3).T
-    Wt = weights.reshape(1, F * K)
+    Wt = weights.reshape(F * K, 6).T
     B = base.reshape(F, 9).T
     p = np.concatenate([P.ravel(order="F"), Wt.ravel(order="F"), B.ravel(order="F"), np.ones(G) if free else np.asarray(scales)])
     lbx = np.tile(model.lo, F)
@@ -466,7 +513,7 @@ def _initial_x(model: _Model, points, base, scales):
     return X0
 
 
-def fit_keypoints(points_world, n_views, confidence, layout: KeypointLayout, *, fps: float,
+def fit_keypoints(points_world, n_views, confidence, layout: KeypointLayout, *, fps: float, information=None,
                   skeleton: Skeleton | None = None, options: FitOptions | None = None, progress=None) -> KeypointFit:
     """Fit the default skeleton to triangulated keypoints of a take.
 
@@ -479,6 +526,10 @@ def fit_keypoints(points_world, n_views, confidence, layout: KeypointLayout, *, 
         What the K keypoints are.
     fps : float
         Frames per second of the output motion.
+    information : (F, K, 3, 3) float64, optional
+        Each point's information matrix from the triangulation (pixels^2 per metre^2,
+        :attr:`tracking.body.triangulate.Triangulation.information`): the data term then weighs
+        each point's error by it (a Mahalanobis distance, normalised), instead of isotropically.
     skeleton : Skeleton, optional
         Structure and rest proportions (default: ``default_skeleton()``); bone lengths are
         estimated from it by group scales.
@@ -501,9 +552,9 @@ def fit_keypoints(points_world, n_views, confidence, layout: KeypointLayout, *, 
     conf = np.asarray(confidence, dtype=np.float64).reshape(F, K)
     if not np.isfinite(fps) or fps <= 0:
         raise InputError(f"fit_keypoints: fps must be positive, got {fps}")
-    model = _Model(sk, layout)
+    model = _model(sk, layout)
     have = np.isfinite(pts).all(-1) & (nv >= 2)
-    wts = np.where(have, _view_weights(nv, conf), 0.0)
+    wts = _point_weights(have, nv, conf, information)
     # a frame is fitted when it has enough keypoints, hips or shoulders among them
     anchors = [layout.index(n) for n in ("LHip", "RHip", "LShoulder", "RShoulder", "left_hip", "right_hip",
                                           "left_shoulder", "right_shoulder") if n in layout.names]
@@ -519,7 +570,7 @@ def fit_keypoints(points_world, n_views, confidence, layout: KeypointLayout, *, 
     if usable.sum() == 0:
         info["reason"] = f"no frame has {opts.min_keypoints} triangulated keypoints with both hips or both shoulders"
         return KeypointFit(nan_motion, np.zeros(F, bool), np.zeros(F), np.full((F, K), np.nan),
-                           {g: float("nan") for g in model.groups}, info)
+                           {g: None for g in model.groups}, info)
     base = _base_orientations(pts, layout, enough & pairs_ok)
     # 1. bone lengths from the best-seen frames (spread over the take)
     t0 = time.perf_counter()
@@ -577,7 +628,9 @@ def fit_keypoints(points_world, n_views, confidence, layout: KeypointLayout, *, 
     mask = have & tracked[:, None]
     with np.errstate(invalid="ignore"):
         bias = np.array([diff[mask[:, k], k].mean(axis=0) if mask[:, k].any() else np.full(3, np.nan) for k in range(K)])
-    info["keypoint_bias_m"] = {n: [round(float(v), 4) for v in b] for n, b in zip(layout.names, bias)}
+    # JSON-ready: a keypoint never seen in a tracked frame has no bias (None)
+    info["keypoint_bias_m"] = {n: ([round(float(v), 4) for v in b] if np.isfinite(b).all() else None)
+                               for n, b in zip(layout.names, bias)}
     info["seconds"] = round(time.perf_counter() - t_start, 3)
     return KeypointFit(motion, tracked, confidence_f, np.where(tracked[:, None], res, np.nan),
                        {g: float(v) for g, v in zip(model.groups, scales)}, info)

@@ -16,6 +16,10 @@ The mapping (BODY_25 index: name -> definition)::
      11/14 R/LAnkle   r_/l_ankle                 21/24 L/RHeel    l_/r_ankle + (0, -0.050, -0.060)
      19/22 L/RBigToe  l_/r_toe + (-/+0.015, 0, 0.055)   20/23 L/RSmallToe  l_/r_toe + (+/-0.035, 0, 0.030)
 
+BODY_25B (OpenPose's experimental model, Pose2Sim's default) has COCO-17's keypoints first, then
+UpperNeck ``head + (0, -0.030, 0.030)``, HeadTop ``head + (0, 0.140, 0.020)`` and the same six foot
+keypoints.
+
 (``head`` is the joint at the base of the skull; ``toe`` the ball of the foot.) COCO-18 is BODY_25's
 first 19 keypoints without MidHip, reordered as OpenPose's COCO model writes them; COCO-17 drops the
 neck too. The synthetic takes' truth keypoints are made with exactly these definitions, so the
@@ -23,9 +27,13 @@ keypoint fit is unbiased on them. On a real detector's output they are biased wh
 keypoint is not the anatomical joint: COCO-style hips are annotated at the outside of the hip
 (2-4 cm lateral and above the hip joint centre), shoulders at the top of the shoulder (acromion,
 2-4 cm above and outside the glenohumeral centre), and OpenPose's Neck is the shoulders' midpoint,
-the same definition as here. The fit states this by reporting per-keypoint mean residuals
-(:func:`tracking.body.fit_keypoints.fit_keypoints`'s info) and can estimate fixed per-keypoint
-offsets over the take.
+the same definition as here. Such a bias is not estimated: a fixed offset per keypoint cannot be
+told from the bone lengths from keypoints alone (hips marked 4 cm outside their joints fit as hips
+8 cm wider apart; tried on a synthetic walk, 2026-12-22, the offsets came out under a quarter of
+the truth and the hip scale took the rest). It shows in the fit's bone scales (BODY_25B on the
+Pose2Sim demo: hips 1.19, shoulders 0.87 of the default's) and in its per-keypoint mean residual,
+in the body frame, that :func:`tracking.body.fit_keypoints.fit_keypoints` reports
+(``info["keypoint_bias_m"]``).
 """
 
 from __future__ import annotations
@@ -43,6 +51,7 @@ __all__ = [
     "BODY_25",
     "COCO_18",
     "COCO_17",
+    "BODY_25B",
     "layout_points",
     "skeleton_scale",
     "layout_terms",
@@ -138,7 +147,18 @@ _COCO_17 = (("nose", "Nose"), ("left_eye", "LEye"), ("right_eye", "REye"), ("lef
 COCO_17 = KeypointLayout("COCO_17", tuple(n for n, _ in _COCO_17), tuple(_B25[b] for _, b in _COCO_17))
 """The COCO person keypoints (17, as in COCO annotations and results)."""
 
-LAYOUTS: dict[str, KeypointLayout] = {lay.name: lay for lay in (BODY_25, COCO_18, COCO_17)}
+_BODY_25B = tuple(_COCO_17[i][1] for i in range(17)) + ("UpperNeck", "HeadTop", "LBigToe", "LSmallToe", "LHeel",
+                                                        "RBigToe", "RSmallToe", "RHeel")
+_B25B_EXTRA = {
+    "UpperNeck": _off("head", (0.0, -0.030, 0.030)),  # MPII's "upper neck": the top of the neck, under the chin
+    "HeadTop": _off("head", (0.0, 0.140, 0.020)),  # the vertex
+}
+BODY_25B = KeypointLayout("BODY_25B", _BODY_25B,
+                          tuple(_B25B_EXTRA.get(n, _B25.get(n)) for n in _BODY_25B))
+"""OpenPose's experimental BODY_25B model (25 keypoints: COCO-17's, upper neck, head top, six on the feet),
+the model Pose2Sim uses; as many keypoints as BODY_25 in another order."""
+
+LAYOUTS: dict[str, KeypointLayout] = {lay.name: lay for lay in (BODY_25, BODY_25B, COCO_18, COCO_17)}
 """Layouts by name."""
 
 _LEG_175 = 0.83  # hip -> knee -> ankle of the default skeleton at 1.75 m

@@ -22,6 +22,7 @@ import numpy as np
 from calibration.rig import Rig
 from capture.errors import CameraError, InputError
 from tracking.body.fit_keypoints import FitOptions, fit_keypoints
+from tracking.body.keypoint_layouts import KeypointLayout, skeleton_scale
 from tracking.body.keypoints_io import CameraKeypoints, read_keypoints_dir
 from tracking.body.motion import Motion
 from tracking.body.triangulate import triangulate
@@ -97,7 +98,8 @@ def keypoint_observations(rig: Rig, keypoints: Mapping[str, CameraKeypoints], fr
 def track_keypoints(take, rig: Rig, keypoints_dir: str | os.PathLike, *, start: int = 0, end: int | None = None,
                     progress: Callable[[int, int], None] | None = None, fps: float | None = None,
                     pixel_offsets: Mapping[str, tuple[float, float]] | None = None, threshold_px: float | None = None,
-                    options: FitOptions | None = None) -> tuple[Motion, np.ndarray, np.ndarray, dict]:
+                    layout: KeypointLayout | None = None, options: FitOptions | None = None
+                    ) -> tuple[Motion, np.ndarray, np.ndarray, dict]:
     """Track the body from 2D keypoints of several calibrated cameras.
 
     Parameters
@@ -120,6 +122,8 @@ def track_keypoints(take, rig: Rig, keypoints_dir: str | os.PathLike, *, start: 
         Where a camera's video is a crop of its calibrated image (see :func:`keypoint_observations`).
     threshold_px : float, optional
         Triangulation inlier threshold (default :func:`tracking.body.triangulate.default_threshold_px`).
+    layout : KeypointLayout, optional
+        What the OpenPose files hold (default: detected; BODY_25 and BODY_25B have the same count).
     options : FitOptions, optional
 
     Returns
@@ -132,7 +136,8 @@ def track_keypoints(take, rig: Rig, keypoints_dir: str | os.PathLike, *, start: 
     info : dict
         ``layout``, ``frames`` (first, end), per-camera ``counts``, ``triangulation`` (points
         triangulated, median residual px, views), ``fit`` (bone scales, solver statistics,
-        per-keypoint bias), ``untracked_frames``, ``seconds``.
+        per-keypoint bias), ``scales``, ``height_m`` (standing height of the fitted skeleton),
+        ``untracked_frames``, ``seconds``.
 
     Raises
     ------
@@ -156,7 +161,7 @@ def track_keypoints(take, rig: Rig, keypoints_dir: str | os.PathLike, *, start: 
         if fps is None or not np.isfinite(fps) or fps <= 0:
             raise InputError("track_keypoints: give the frame rate (fps) when there is no take")
         offsets = {c: 0 for c in rig.names}
-    kp = read_keypoints_dir(keypoints_dir, rig.names)
+    kp = read_keypoints_dir(keypoints_dir, rig.names, layout=layout)
     if len(kp) < 2:
         raise CameraError(f"{keypoints_dir}: keypoints for only {', '.join(kp)}; triangulation needs two or more cameras "
                           f"of the rig ({', '.join(rig.names)})")
@@ -177,12 +182,14 @@ def track_keypoints(take, rig: Rig, keypoints_dir: str | os.PathLike, *, start: 
         tri = triangulate(rig, pix, conf, threshold_px=threshold_px)
     mean_conf = np.where(tri.inliers, conf, 0.0).sum(axis=0) / np.maximum(tri.n_views, 1)
     t_tri = time.perf_counter() - t0
-    fit = fit_keypoints(tri.points_world, tri.n_views, mean_conf, layout, fps=fps, options=options, progress=progress)
+    fit = fit_keypoints(tri.points_world, tri.n_views, mean_conf, layout, fps=fps, information=tri.information,
+                        options=options, progress=progress)
     ok = np.isfinite(tri.residual_px)
     info = {
         "layout": layout.name,
         "frames": [int(start), int(stop)],
         "cameras_with_keypoints": list(kp),
+        "ignored_files": {c: list(k.ignored) for c, k in kp.items() if k.ignored},
         "counts": counts,
         "triangulation": {
             "points": int(ok.sum()), "of": int(ok.size),
@@ -192,10 +199,20 @@ def track_keypoints(take, rig: Rig, keypoints_dir: str | os.PathLike, *, start: 
         },
         "fit": {k: v for k, v in fit.info.items()},
         "scales": fit.scales,
+        "height_m": _standing_height(fit.motion.skeleton) if fit.tracked.any() else None,
         "untracked_frames": [int(t) for t in frames[~fit.tracked]],
         "seconds": round(time.perf_counter() - t0, 3),
     }
     return fit.motion, fit.tracked, fit.confidence, info
+
+
+def _standing_height(skeleton) -> float:
+    """Standing height of a default-structure skeleton, metres: ankle to skull base at rest, plus the
+    default skeleton's ankle height (0.07 m) and skull base to vertex (0.14 m) at its size."""
+    P = skeleton.rest_positions_m()
+    s = skeleton_scale(skeleton)
+    ankle = 0.5 * (P[skeleton.index("l_ankle"), 1] + P[skeleton.index("r_ankle"), 1])
+    return round(float(P[skeleton.index("head"), 1] - ankle + (0.07 + 0.14) * s), 4)
 
 
 def _fill_gaps(points):
