@@ -22,7 +22,7 @@ import numpy as np
 
 from capture.errors import ShapeError
 
-__all__ = ["PreparedFrame", "prepare_frame", "as_grey01", "local_normalise"]
+__all__ = ["PreparedFrame", "prepare_frame", "prepare_crop", "as_grey01", "local_normalise"]
 
 
 def as_grey01(image: np.ndarray) -> np.ndarray:
@@ -151,9 +151,26 @@ def prepare_frame(image: np.ndarray, n_levels: int = 3, *, roi=None, smooth: flo
         x0, y0 = max(0, min(W - 1, x0)), max(0, min(H - 1, y0))
         x1, y1 = max(x0 + 1, min(W, x1)), max(y0 + 1, min(H, y1))
     x0, y0 = (x0 // m) * m, (y0 // m) * m
-    crop = g[y0:y1, x0:x1]
+    return prepare_crop(g[y0:y1, x0:x1], (x0, y0), (W, H), n_levels, smooth=smooth, normalise=normalise)
+
+
+def prepare_crop(crop: np.ndarray, origin: tuple[int, int], size: tuple[int, int], n_levels: int = 3, *,
+                 smooth: float = 0.8, normalise: float | None = None) -> PreparedFrame:
+    """The pyramid of a region already cut out of a frame (e.g. undistorted on the way).
+
+    Parameters
+    ----------
+    crop : (h, w) float32 grey in [0, 1] or uint8/BGR (converted)
+    origin : (u0, v0) int, the frame pixel of the crop's top-left pixel
+    size : (width, height) of the whole frame
+    n_levels, smooth, normalise : as :func:`prepare_frame`
+
+    Returns
+    -------
+    PreparedFrame
+    """
+    cur = crop if (crop.ndim == 2 and crop.dtype == np.float32) else as_grey01(crop)
     levels = []
-    cur = crop
     for lv in range(n_levels):
         levels.append(_with_gradients(cur, smooth, normalise))
         if lv + 1 < n_levels:
@@ -161,4 +178,4 @@ def prepare_frame(image: np.ndarray, n_levels: int = 3, *, roi=None, smooth: flo
                 cur = cv2.resize(cur, (max(1, cur.shape[1] // 2), max(1, cur.shape[0] // 2)), interpolation=cv2.INTER_AREA)
             else:
                 cur = cv2.pyrDown(cur)
-    return PreparedFrame(tuple(levels), (x0, y0), (W, H))
+    return PreparedFrame(tuple(levels), (int(origin[0]), int(origin[1])), (int(size[0]), int(size[1])))

@@ -25,6 +25,7 @@ import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from calibration.camera import Camera
@@ -32,16 +33,20 @@ from capture.errors import InputError
 from tracking.face.detection.detect import detect  # the eigenface detector's public entry point
 from tracking.face.tracker.appearance import Appearance, blend_albedo
 from tracking.face.tracker.geometry import HeadPose
-from tracking.face.tracker.image import PreparedFrame, as_grey01, prepare_frame
+from tracking.face.tracker.image import PreparedFrame, as_grey01, prepare_crop, prepare_frame
 from tracking.face.tracker.initialise import box_landmarks, pose_from_views, refine_eyes
 from tracking.face.tracker.lost import Assessment, ResidualHistory, assess
 from tracking.face.tracker.photometric import FixedBasis, initial_light
-from tracking.face.tracker.projection import camera_arrays, facing, project_samples
+from tracking.face.tracker.projection import camera_arrays, facing, project_points, project_samples
 from tracking.face.tracker.shaped import ShapedFace, shaped_face
 from tracking.face.tracker.solver import FaceState, FitResult, Priors, ViewInput, fit_frame, image_level_for, view_residuals
-from tracking.face.tracker.visibility import occluded
+from tracking.face.tracker.visibility import depth_labels
 
-__all__ = ["TrackerSettings", "FrameResult", "FaceTracker"]
+__all__ = ["TrackerSettings", "FrameResult", "FaceTracker", "OCCLUSION_FREE_DEG"]
+
+#: A face turned less than this from a camera (its forward axis against the line of sight, degrees)
+#: hides none of its own surface there: the nose starts covering the far cheek near 25 degrees.
+OCCLUSION_FREE_DEG = 18.0
 
 
 @dataclass(frozen=True)
@@ -118,6 +123,19 @@ class FrameResult:
     reason: str = ""
 
 
+def _pinhole(camera: Camera) -> Camera:
+    """The camera without its lens distortion (same focal lengths, centre and pose)."""
+    k = camera.intrinsics
+    return Camera(camera.name, camera.image_size, "pinhole", k[:4], camera.rt_cam_world)
+
+
+def _undistort_maps(camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """Full-frame maps from the pinhole twin's pixels to the camera's own (for ``cv2.remap``)."""
+    K = camera.K
+    w, h = camera.image_size
+    return cv2.initUndistortRectifyMap(K, camera.dist, None, K, (w, h), cv2.CV_32FC1)
+
+
 def _rotvec(R: np.ndarray) -> np.ndarray:
     c = np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)
     th = math.acos(c)
@@ -144,7 +162,10 @@ class FaceTracker:
         if not cameras:
             raise InputError("FaceTracker: no cameras")
         self.cameras = {c.name: c for c in cameras}
-        self.arrays = {c.name: camera_arrays(c) for c in cameras}
+        # the fit works on undistorted regions of each frame with the camera's pinhole twin: the lens
+        # is undone once per frame (one remap of the face's region) instead of in every projection
+        self.arrays = {c.name: camera_arrays(_pinhole(c)) for c in cameras}
+        self._undistort = {c.name: _undistort_maps(c) for c in cameras if c.n_dist and np.any(c.dist != 0)}
         self.face = face
         self.settings = settings
         self.detector = detector or (lambda img, min_size: detect(img, min_size=min_size))
@@ -168,13 +189,24 @@ class FaceTracker:
         pad = margin * (hi - lo).max() + 8
         return (lo[0] - pad, lo[1] - pad, hi[0] + pad, hi[1] + pad)
 
-    def _masks(self, cam, state: FaceState) -> tuple:
+    def _masks(self, cam, state: FaceState) -> tuple | None:
+        """Per level, the samples not hidden behind another part of the face (None: all visible).
+
+        A face turned less than :data:`OCCLUSION_FREE_DEG` from the camera hides nothing of itself."""
+        c_world = -cam.R.T @ cam.t
+        to_cam = c_world - state.pose.t
+        cosang = float(state.pose.R[:, 2] @ to_cam / max(np.linalg.norm(to_cam), 1e-12))
+        if cosang > math.cos(math.radians(OCCLUSION_FREE_DEG)):
+            return None
         V = self.face.vertices(state.coef)
-        pv = project_samples(cam, state.pose, self.face.scale, V, jacobian=False)
+        px, X = project_points(cam, state.pose, self.face.scale, V)
+        dl = depth_labels(px, X[:, 2], self.face.model.faces)
+        if dl is None:
+            return None
         out = []
         for g in self.face.geometry:
-            ps = project_samples(cam, state.pose, self.face.scale, g.points(state.coef), jacobian=False)
-            out.append(~occluded(pv.px, pv.X_cam[:, 2], self.face.model.faces, ps.px, ps.X_cam[:, 2]))
+            ps, Xs = project_points(cam, state.pose, self.face.scale, g.points(state.coef))
+            out.append(~dl.hidden(ps, Xs[:, 2]))
         return tuple(out)
 
     def _views(self, images: Mapping[str, np.ndarray], state: FaceState, appearance) -> list[ViewInput]:
@@ -189,9 +221,22 @@ class FaceTracker:
             w, h = cam.size
             if roi[2] < 0 or roi[3] < 0 or roi[0] > w or roi[1] > h:
                 continue
-            frame = prepare_frame(img, self.settings.pyramid_levels, roi=roi, smooth=self.settings.smooth)
+            frame = self._prepare(name, img, roi)
             views.append(ViewInput(cam, frame, appearance, self._masks(cam, state)))
         return views
+
+    def _prepare(self, name: str, img: np.ndarray, roi) -> PreparedFrame:
+        if name not in self._undistort:
+            return prepare_frame(img, self.settings.pyramid_levels, roi=roi, smooth=self.settings.smooth)
+        mx, my = self._undistort[name]
+        H, W = mx.shape
+        m = 2 ** (self.settings.pyramid_levels - 1)
+        x0, y0 = max(0, int(np.floor(roi[0]))) // m * m, max(0, int(np.floor(roi[1]))) // m * m
+        x1, y1 = min(W, int(np.ceil(roi[2]))), min(H, int(np.ceil(roi[3])))
+        if x1 - x0 < 4 or y1 - y0 < 4:
+            return prepare_frame(img, self.settings.pyramid_levels, roi=roi, smooth=self.settings.smooth)
+        crop = cv2.remap(as_grey01(img), mx[y0:y1, x0:x1], my[y0:y1, x0:x1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return prepare_crop(crop, (x0, y0), (W, H), self.settings.pyramid_levels, smooth=self.settings.smooth)
 
     def _spacing_px(self, cam, pose: HeadPose, spacing: float) -> float:
         z = float((cam.R @ pose.t + cam.t)[2])
@@ -321,7 +366,7 @@ class FaceTracker:
             for v in views:
                 if verdict.per_view.get(v.cam.name, 0.0) < self.settings.adapt_confidence:
                     continue
-                vv = ViewInput(v.cam, v.frame, self.appearance, self._masks(v.cam, res.state))
+                vv = ViewInput(v.cam, v.frame, self.appearance, v.masks)
                 tx, ws = self._textures(vv, res.state, fit_basis=True)
                 txs.append(tx)
                 wss.append(ws)

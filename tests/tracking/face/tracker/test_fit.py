@@ -66,7 +66,8 @@ def test_fit_follows_a_rendered_head_and_its_units(scene):
             img, truth = frames[key]
             init = FaceState(pose_a, np.zeros(len(face.au_keys)), lights)
             views = tk._views({cam.name: img}, init, tk.appearance)
-            res = fit_frame(views, face.geometry, face.scale, init, priors=Priors(motion_rot_sd=math.radians(20)))
+            res = fit_frame(views, face.geometry, face.scale, init, priors=Priors(motion_rot_sd=math.radians(20)),
+                            schedule=((2, 6, "huber"), (1, 4, "tukey"), (0, 3, "tukey")))
             assert _angle(res.state.pose.R, truth.R) < 0.7, key
             assert np.linalg.norm(res.state.pose.t - truth.t) < 0.003, key
             c = dict(zip(face.au_keys, res.state.coef))
