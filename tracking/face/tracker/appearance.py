@@ -45,13 +45,25 @@ class Appearance:
             raise ShapeError(f"Appearance: {len(self.albedo)} albedo levels for {len(self.normals)} normal levels")
         object.__setattr__(self, "albedo", tuple(readonly(a) for a in self.albedo))
         object.__setattr__(self, "normals", tuple(readonly(n) for n in self.normals))
+        # the columns that do not depend on the lighting, once per appearance: albedo, albedo n, 1
+        fixed = []
+        for a, n in zip(self.albedo, self.normals):
+            b = np.empty((a.shape[0], N_LIGHT))
+            b[:, 0] = a
+            b[:, 1:4] = a[:, None] * n
+            b[:, 7] = 1.0
+            fixed.append(b)
+        object.__setattr__(self, "_fixed", tuple(fixed))
 
     n_light = N_LIGHT
 
     def basis(self, level: int, light: np.ndarray) -> np.ndarray:
         """(N_l, 8) float64 appearance columns of a level at the given lighting coefficients
         (:func:`~tracking.face.tracker.photometric.appearance_basis`)."""
-        return appearance_basis(self.albedo[level], self.normals[level], light)
+        b = self._fixed[level].copy()
+        lit = self.normals[level] @ np.asarray(light[4:7], dtype=np.float64) >= 0
+        b[:, 4:7] = np.where(lit[:, None], b[:, 1:4], 0.0)
+        return b
 
 
 def blend_albedo(appearance: Appearance, textures: Sequence[Sequence[np.ndarray]], weights: Sequence[Sequence[np.ndarray]],

@@ -80,17 +80,16 @@ class PreparedFrame:
             The sample lies inside the prepared region with a pixel to spare (and is finite).
         """
         img = self.levels[level]
-        f = float(2**level)
-        u = (px[:, 0] - self.origin[0]) / f
-        v = (px[:, 1] - self.origin[1]) / f
+        f = 1.0 / float(2**level)
+        m = ((px - np.asarray(self.origin, dtype=np.float64)) * f).astype(np.float32)
         h, w = img.shape[:2]
+        u, v = m[:, 0], m[:, 1]
         inside = (u >= 0.5) & (v >= 0.5) & (u <= w - 1.5) & (v <= h - 1.5)
-        mu = np.where(inside, u, -10.0).astype(np.float32).reshape(1, -1)
-        mv = np.where(inside, v, -10.0).astype(np.float32).reshape(1, -1)
-        out = cv2.remap(img, mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+        # outside points read the constant border (0); non-finite ones too
+        out = cv2.remap(img, m.reshape(1, -1, 2), None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
         out = out.reshape(-1, 3)
         if level:
-            out = out * np.array([1.0, 1.0 / f, 1.0 / f], dtype=np.float32)
+            out = out * np.array([1.0, f, f], dtype=np.float32)
         return out, inside
 
 

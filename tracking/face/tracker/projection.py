@@ -210,7 +210,11 @@ def intensity_jacobian(cam: CameraArrays, pose: HeadPose, scale: float, points: 
     u[:, 2] = -(u[:, 0] * x + u[:, 1] * y)
     D = np.asarray(directions, dtype=np.float64)
     out = np.empty((X_cam.shape[0], 6 + D.shape[0]))
-    out[:, 0:3] = np.cross(Q, u) @ cam.R
+    qxu = np.empty_like(Q)  # Q x u, written out (np.cross costs more than the arithmetic here)
+    qxu[:, 0] = Q[:, 1] * u[:, 2] - Q[:, 2] * u[:, 1]
+    qxu[:, 1] = Q[:, 2] * u[:, 0] - Q[:, 0] * u[:, 2]
+    qxu[:, 2] = Q[:, 0] * u[:, 1] - Q[:, 1] * u[:, 0]
+    out[:, 0:3] = qxu @ cam.R
     out[:, 3:6] = u @ cam.R
     if D.shape[0]:
         um = u @ M

@@ -306,10 +306,14 @@ def fit_frame(views: Sequence[ViewInput], geometry: Sequence[LevelGeometry], sca
                 w = ev.wfix * robust_weights(z, kind)
                 k = K[nm]
                 J = np.concatenate([ev.Jg, -ev.B], axis=1) / sg  # (N, 6 + A + k), residuals in noise units
-                idx = np.r_[0:6 + A, o:o + k]
                 Jw = J * w[:, None]
-                H[np.ix_(idx, idx)] += Jw.T @ J
-                g[idx] += Jw.T @ z
+                if len(views) == 1:
+                    H += Jw.T @ J
+                    g += Jw.T @ z
+                else:
+                    idx = np.r_[0:6 + A, o:o + k]
+                    H[np.ix_(idx, idx)] += Jw.T @ J
+                    g[idx] += Jw.T @ z
                 o += k
             Pd = np.zeros(n_par)
             pg = np.zeros(n_par)
@@ -343,10 +347,16 @@ def fit_frame(views: Sequence[ViewInput], geometry: Sequence[LevelGeometry], sca
 
 def _prior_cost(state: FaceState, pred: FaceState, priors: Priors) -> float:
     dr = _rotvec(state.pose.R @ pred.pose.R.T)
-    return (float(np.sum(dr**2)) / priors.motion_rot_sd**2
-            + float(np.sum((state.pose.t - pred.pose.t) ** 2)) / priors.motion_t_sd**2
-            + float(np.sum(state.coef**2 / np.square(priors.coef_sd)))
-            + float(np.sum((state.coef - pred.coef) ** 2 / np.square(priors.motion_coef_sd))))
+    dt = state.pose.t - pred.pose.t
+    dc = state.coef - pred.coef
+    return (float(dr @ dr) / priors.motion_rot_sd**2 + float(dt @ dt) / priors.motion_t_sd**2
+            + float(np.dot(state.coef * state.coef, _inv_sq(priors.coef_sd, state.coef.shape)))
+            + float(np.dot(dc * dc, _inv_sq(priors.motion_coef_sd, dc.shape))))
+
+
+def _inv_sq(sd, shape) -> np.ndarray:
+    """1 / sd**2 broadcast to ``shape`` (0 for an infinite sd)."""
+    return np.broadcast_to(1.0 / np.square(np.asarray(sd, dtype=np.float64)), shape)
 
 
 def _stats(views, evs, state, kind) -> dict:

@@ -79,8 +79,10 @@ class TrackerSettings:
         With two or more cameras, set the face's metric size from its triangulated eyes when it is
         first found (otherwise the model's metric convention, ``eye_corner_distance_m``, holds).
     adapt_rate : float in [0, 1]
-        Every confident frame moves the albedo this fraction of the way to what the frame shows
+        A confident frame moves the albedo this fraction of the way to what the frame shows
         (:func:`~tracking.face.tracker.appearance.blend_albedo`); 0: the reference stays.
+    adapt_every : int
+        ... every this many frames.
     world_up : (3,) float or None
         The world's up direction: a face first found is taken to be upright and to look level
         (perpendicular to it) towards the camera, turned only as its eye line shows (the rig's
@@ -98,7 +100,8 @@ class TrackerSettings:
     relearn_after: int = 3
     priors: Priors = Priors()
     measure_scale: bool = True
-    adapt_rate: float = 0.1
+    adapt_rate: float = 0.25
+    adapt_every: int = 3
     world_up: tuple[float, float, float] | None = (0.0, 1.0, 0.0)
 
 
@@ -361,7 +364,8 @@ class FaceTracker:
         for k, st in res.stats.items():
             if verdict.per_view.get(k, 0.0) >= self.settings.adapt_confidence:
                 self.history.add(k, st.sigma)
-        if self.settings.adapt_rate > 0 and verdict.confidence >= self.settings.adapt_confidence:
+        if (self.settings.adapt_rate > 0 and verdict.confidence >= self.settings.adapt_confidence
+                and self.frames_seen % self.settings.adapt_every == 0):
             txs, wss, lts = [], [], []
             for v in views:
                 if verdict.per_view.get(v.cam.name, 0.0) < self.settings.adapt_confidence:
