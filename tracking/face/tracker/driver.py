@@ -12,7 +12,6 @@ found are untracked (NaN).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Iterable, Sequence
 
 import numpy as np
@@ -21,10 +20,11 @@ from threadpoolctl import threadpool_limits
 from calibration.rig import Rig
 from capture.errors import InputError
 from capture.take import Take
-from tracking.body.quaternion import matrix_to_quat
-from tracking.face.candide import DEFAULT_EYE_CORNER_DISTANCE_M, TRACKED_AUS, CandideModel, load_candide
+from tracking.body.quaternion import matrix_to_quat, quat_to_matrix
+from tracking.face.candide import DEFAULT_EYE_CORNER_DISTANCE_M, CandideModel, load_candide
 from tracking.face.facefile import FaceTrack
-from tracking.face.tracker.projection import camera_arrays, project_samples
+from tracking.face.tracker.geometry import HeadPose
+from tracking.face.tracker.projection import camera_arrays, project_points
 from tracking.face.tracker.shaped import ShapedFace, shaped_face
 from tracking.face.tracker.tracker import FaceTracker, FrameResult, TrackerSettings
 
@@ -168,13 +168,10 @@ def vertices_px(track: FaceTrack, rig: Rig, cameras: Sequence[str], model: Candi
     """
     model = load_candide() if model is None else model
     face = shaped_face(model, track.shape_units, track.eye_corner_distance_m, au_keys=track.au_names)
-    from tracking.body.quaternion import quat_to_matrix
-    from tracking.face.tracker.geometry import HeadPose
-
     out = {}
     arrays = {n: camera_arrays(rig[n]) for n in cameras}
     for f in np.nonzero(track.tracked)[0]:
         pose = HeadPose(quat_to_matrix(track.rotation_xyzw[f]), track.translation_m[f])
         V = face.vertices(np.nan_to_num(track.au[f]))
-        out[int(f)] = {n: project_samples(a, pose, face.scale, V, jacobian=False).px for n, a in arrays.items()}
+        out[int(f)] = {n: project_points(a, pose, face.scale, V)[0] for n, a in arrays.items()}
     return out

@@ -24,10 +24,10 @@ import numpy as np
 
 from capture.arrays import readonly
 from capture.errors import ShapeError
-from tracking.face.candide import OUTER_EYE_CORNERS, TRACKED_AUS, CandideModel
+from tracking.face.candide import TRACKED_AUS, CandideModel
 from tracking.face.tracker.texture import TextureLevel
 
-__all__ = ["SampleBases", "sample_bases", "HeadPose", "LevelGeometry", "level_geometry", "vertex_normals", "eye_corner_gradient", "EYEBALL_TRUST", "BORDER_RAMP", "sample_trust"]
+__all__ = ["SampleBases", "sample_bases", "HeadPose", "LevelGeometry", "level_geometry", "vertex_normals", "EYEBALL_TRUST", "BORDER_RAMP", "sample_trust"]
 
 
 @dataclass(frozen=True)
@@ -182,22 +182,16 @@ class LevelGeometry:
 EYEBALL_TRUST = 0.0
 
 
-def level_geometry(bases: SampleBases, sigma=None, *, deform: str | Sequence[str] = "au", model: CandideModel | None = None,
-                   normals_from: np.ndarray | None = None) -> LevelGeometry:
-    """The :class:`LevelGeometry` of a level for a face of shape ``sigma``.
+def level_geometry(bases: SampleBases, model: CandideModel, sigma=None) -> LevelGeometry:
+    """The :class:`LevelGeometry` of a level for a face of shape ``sigma``, deformed by the animation
+    units of ``bases``.
 
     Parameters
     ----------
     bases : SampleBases
+    model : CandideModel (the shaped neutral mesh's vertex normals are interpolated at the samples)
     sigma : (S,) float64, optional
         Shape weights (default the mean shape).
-    deform : "au", "none" or a sequence of names
-        What the fit's coefficients move: the animation units of ``bases`` ("au"), nothing, or
-        the listed units: shape-unit keys prefixed "su:" and animation-unit keys of ``bases``.
-    model : CandideModel, optional
-        Needed for the normals: the shaped neutral mesh's vertex normals, interpolated.
-    normals_from : (V, 3) float64, optional
-        Vertex normals to interpolate instead (e.g. of an already shaped mesh).
 
     Returns
     -------
@@ -206,29 +200,10 @@ def level_geometry(bases: SampleBases, sigma=None, *, deform: str | Sequence[str
     lv = bases.level
     sig = np.zeros(bases.shape.shape[0]) if sigma is None else np.asarray(sigma, dtype=np.float64)
     p0 = bases.points(sig)
-    if isinstance(deform, str) and deform == "au":
-        D = bases.au
-    elif isinstance(deform, str) and deform == "none":
-        D = np.zeros((0, lv.n, 3))
-    else:
-        cols = []
-        for name in deform:
-            if name.startswith("su:"):
-                if model is None:
-                    raise ShapeError("level_geometry: shape-unit deformations need the model")
-                cols.append(bases.shape[model.su_index(name[3:])])
-            else:
-                cols.append(bases.au[bases.au_keys.index(name)])
-        D = np.stack(cols) if cols else np.zeros((0, lv.n, 3))
-    if normals_from is None:
-        if model is None:
-            raise ShapeError("level_geometry: give the model or the vertex normals")
-        vn = vertex_normals(model.vertices0 + np.tensordot(sig, model.su_deltas, axes=(0, 0)), model.faces)
-    else:
-        vn = np.asarray(normals_from, dtype=np.float64)
+    vn = vertex_normals(model.vertices0 + np.tensordot(sig, model.su_deltas, axes=(0, 0)), model.faces)
     n = lv.interpolate(vn)
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    return LevelGeometry(lv.spacing, p0, D, n, sample_trust(lv))
+    return LevelGeometry(lv.spacing, p0, bases.au, n, sample_trust(lv))
 
 
 def sample_trust(level: TextureLevel) -> np.ndarray:
@@ -272,28 +247,3 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
         np.add.at(out, f[:, k], n)
     norm = np.linalg.norm(out, axis=1, keepdims=True)
     return np.divide(out, norm, out=np.zeros_like(out), where=norm > 0)
-
-
-def eye_corner_gradient(model: CandideModel, sigma: np.ndarray) -> tuple[float, np.ndarray]:
-    """The outer-eye-corner distance of the shaped model and its gradient in the shape weights.
-
-    With the metric convention (:func:`tracking.face.candide.metric_scale`) the scale is
-    ``eye_corner_distance_m / d(sigma)``, so ``d log(scale) / d sigma = -grad / d``.
-
-    Parameters
-    ----------
-    model : CandideModel
-    sigma : (S,) float64
-
-    Returns
-    -------
-    d : float, model units
-    grad : (S,) float64, d d / d sigma
-    """
-    a, b = OUTER_EYE_CORNERS
-    sig = np.asarray(sigma, dtype=np.float64)
-    base = model.vertices0[a] - model.vertices0[b]
-    dS = model.su_deltas[:, a] - model.su_deltas[:, b]  # (S, 3)
-    diff = base + sig @ dS
-    d = float(np.linalg.norm(diff))
-    return d, dS @ diff / d

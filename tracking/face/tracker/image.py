@@ -22,7 +22,7 @@ import numpy as np
 
 from capture.errors import ShapeError
 
-__all__ = ["PreparedFrame", "prepare_frame", "prepare_crop", "as_grey01", "local_normalise"]
+__all__ = ["PreparedFrame", "prepare_frame", "prepare_crop", "as_grey01"]
 
 
 def as_grey01(image: np.ndarray) -> np.ndarray:
@@ -96,30 +96,15 @@ class PreparedFrame:
 _SOBEL_X = np.array([[-1, 0, 1], [-2, 0, 2], [-1, 0, 1]], dtype=np.float32) / 8.0
 
 
-def local_normalise(g: np.ndarray, sigma: float, eps: float = 0.02) -> np.ndarray:
-    """Local contrast normalisation: ``(g - G*g) / sqrt(G*(g - G*g)^2 + eps^2)`` with a Gaussian of ``sigma`` pixels.
-
-    Removes the shading a change of light or a turn of the head puts on a face (smooth over a few
-    ``sigma``) and keeps its features (brows, eyes, nostrils, lips) at unit contrast.
-    """
-    m = cv2.GaussianBlur(g, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
-    h = g - m
-    v = cv2.GaussianBlur(h * h, (0, 0), 2.0 * sigma, borderType=cv2.BORDER_REPLICATE)
-    return (h / np.sqrt(v + np.float32(eps * eps))).astype(np.float32)
-
-
-def _with_gradients(g: np.ndarray, smooth: float, normalise: float | None = None) -> np.ndarray:
+def _with_gradients(g: np.ndarray, smooth: float) -> np.ndarray:
     if smooth > 0:
         g = cv2.GaussianBlur(g, (0, 0), smooth, borderType=cv2.BORDER_REPLICATE)
-    if normalise:
-        g = local_normalise(g, normalise)
     gx = cv2.filter2D(g, cv2.CV_32F, _SOBEL_X, borderType=cv2.BORDER_REPLICATE)
     gy = cv2.filter2D(g, cv2.CV_32F, _SOBEL_X.T, borderType=cv2.BORDER_REPLICATE)
     return cv2.merge([g, gx, gy])
 
 
-def prepare_frame(image: np.ndarray, n_levels: int = 3, *, roi=None, smooth: float = 0.8,
-                  normalise: float | None = None) -> PreparedFrame:
+def prepare_frame(image: np.ndarray, n_levels: int = 3, *, roi=None, smooth: float = 0.8) -> PreparedFrame:
     """Grey pyramid with gradients of a frame (or of a region of it).
 
     Parameters
@@ -132,9 +117,6 @@ def prepare_frame(image: np.ndarray, n_levels: int = 3, *, roi=None, smooth: flo
         multiple of ``2**(n_levels - 1)`` pixels so the levels stay aligned.
     smooth : float, pixels
         Gaussian smoothing of each level before its gradients are taken.
-    normalise : float, optional
-        Replace each level's intensity by its local contrast normalisation
-        (:func:`local_normalise`) at this scale (pixels of the level).
 
     Returns
     -------
@@ -150,11 +132,11 @@ def prepare_frame(image: np.ndarray, n_levels: int = 3, *, roi=None, smooth: flo
         x0, y0 = max(0, min(W - 1, x0)), max(0, min(H - 1, y0))
         x1, y1 = max(x0 + 1, min(W, x1)), max(y0 + 1, min(H, y1))
     x0, y0 = (x0 // m) * m, (y0 // m) * m
-    return prepare_crop(g[y0:y1, x0:x1], (x0, y0), (W, H), n_levels, smooth=smooth, normalise=normalise)
+    return prepare_crop(g[y0:y1, x0:x1], (x0, y0), (W, H), n_levels, smooth=smooth)
 
 
 def prepare_crop(crop: np.ndarray, origin: tuple[int, int], size: tuple[int, int], n_levels: int = 3, *,
-                 smooth: float = 0.8, normalise: float | None = None) -> PreparedFrame:
+                 smooth: float = 0.8) -> PreparedFrame:
     """The pyramid of a region already cut out of a frame (e.g. undistorted on the way).
 
     Parameters
@@ -162,7 +144,7 @@ def prepare_crop(crop: np.ndarray, origin: tuple[int, int], size: tuple[int, int
     crop : (h, w) float32 grey in [0, 1] or uint8/BGR (converted)
     origin : (u0, v0) int, the frame pixel of the crop's top-left pixel
     size : (width, height) of the whole frame
-    n_levels, smooth, normalise : as :func:`prepare_frame`
+    n_levels, smooth : as :func:`prepare_frame`
 
     Returns
     -------
@@ -171,7 +153,7 @@ def prepare_crop(crop: np.ndarray, origin: tuple[int, int], size: tuple[int, int
     cur = crop if (crop.ndim == 2 and crop.dtype == np.float32) else as_grey01(crop)
     levels = []
     for lv in range(n_levels):
-        levels.append(_with_gradients(cur, smooth, normalise))
+        levels.append(_with_gradients(cur, smooth))
         if lv + 1 < n_levels:
             if min(cur.shape) < 4:
                 cur = cv2.resize(cur, (max(1, cur.shape[1] // 2), max(1, cur.shape[0] // 2)), interpolation=cv2.INTER_AREA)

@@ -104,6 +104,6 @@ def shaped_face(model: CandideModel, sigma=None, eye_corner_distance_m: float = 
                                                    + (1,) * max(0, len(spacings) - len(DEFAULT_MIN_PER_TRIANGLE))),
                                     tuple(thinning) + (1,) * len(spacings)))
     bases = tuple(sample_bases(model, lv, au_keys) for lv in levels)
-    geometry = tuple(level_geometry(b, sig, model=model) for b in bases)
+    geometry = tuple(level_geometry(b, model, sig) for b in bases)
     scale = metric_scale(model, float(eye_corner_distance_m), sig)
     return ShapedFace(model, sig, float(eye_corner_distance_m), tuple(au_keys), levels, bases, geometry, scale)

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -383,10 +383,7 @@ def _stats(views, evs, state, kind) -> dict:
 
 
 def _facing_weight(cosv: np.ndarray) -> np.ndarray:
-    """Trust in a sample seen at an angle: the surface's foreshortening blurs what its pixels show
-    (the texture the model was learnt from is sharper), so oblique samples count less."""
-    import os
-    p = float(os.environ.get("FACEPOW", "1"))
-    if p == 1:
-        return np.clip((cosv - MIN_FACING) * (1.0 / 0.3), 0.0, 1.0)
-    return np.clip(cosv, 0.0, 1.0) ** p * (cosv > MIN_FACING)
+    """Trust in a sample seen at an angle: a ramp from 0 at :data:`MIN_FACING` to 1 at 0.3 more
+    (the surface's foreshortening blurs what its pixels show, and at a grazing angle a small pose
+    error moves it far)."""
+    return np.clip((cosv - MIN_FACING) * (1.0 / 0.3), 0.0, 1.0)

@@ -7,7 +7,7 @@ import pytest
 
 from calibration.camera import Camera
 from tracking.face.candide import TRACKED_AUS, candide_geometry, load_candide
-from tracking.face.tracker.geometry import HeadPose, eye_corner_gradient, sample_bases
+from tracking.face.tracker.geometry import HeadPose, sample_bases
 from tracking.face.tracker.projection import camera_arrays, intensity_jacobian, project_points, project_samples
 from tracking.face.tracker.shaped import shaped_face
 from tracking.face.tracker.texture import texture_image, texture_levels
@@ -98,14 +98,3 @@ def _rot(w):
     from tracking.face.tracker.geometry import _expm
 
     return _expm(np.asarray(w, dtype=np.float64))
-
-
-def test_eye_corner_gradient_matches_finite_differences(model):
-    sig = np.random.default_rng(2).normal(0, 0.3, len(model.su_keys))
-    d, g = eye_corner_gradient(model, sig)
-    eps = 1e-6
-    num = np.array([(eye_corner_gradient(model, sig + eps * e)[0] - eye_corner_gradient(model, sig - eps * e)[0]) / (2 * eps)
-                    for e in np.eye(len(sig))])
-    assert np.allclose(g, num, atol=1e-8)
-    V = candide_geometry(model, sig)
-    assert d == pytest.approx(np.linalg.norm(V[20] - V[53]))
