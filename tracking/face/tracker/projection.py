@@ -74,6 +74,20 @@ class Projection:
     X_cam: np.ndarray
 
 
+def _normalised(cam: CameraArrays, X: np.ndarray):
+    """Normalised coordinates of camera-frame points, 1/Z (NaN behind the camera), the distorted
+    coordinates and the distortion's 2 x 2 Jacobian (identity without distortion)."""
+    Z = X[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        iz = np.where(Z > 0, 1.0 / Z, np.nan)
+    x = X[:, 0] * iz
+    y = X[:, 1] * iz
+    if cam.has_distortion:
+        xd, yd, j00, j01, j10, j11 = distort_normalized_jacobian(x, y, cam.dist)
+        return x, y, iz, xd, yd, j00, j01, j10, j11
+    return x, y, iz, x, y, 1.0, 0.0, 0.0, 1.0
+
+
 def project_samples(cam: CameraArrays, pose: HeadPose, scale: float, points: np.ndarray, directions=None, *,
                     pose_columns: bool = True, jacobian: bool = True) -> Projection:
     """Project model-frame sample points into a camera, with the Jacobian of the pixels.
@@ -102,15 +116,7 @@ def project_samples(cam: CameraArrays, pose: HeadPose, scale: float, points: np.
     c0 = cam.R @ pose.t + cam.t
     Q = P @ M.T  # (N, 3): X_cam - c0
     X = Q + c0
-    Z = X[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        iz = np.where(Z > 0, 1.0 / Z, np.nan)
-    x = X[:, 0] * iz
-    y = X[:, 1] * iz
-    if cam.has_distortion:
-        xd, yd, j00, j01, j10, j11 = distort_normalized_jacobian(x, y, cam.dist)
-    else:
-        xd, yd, j00, j01, j10, j11 = x, y, 1.0, 0.0, 0.0, 1.0
+    x, y, iz, xd, yd, j00, j01, j10, j11 = _normalised(cam, X)
     px = np.stack([cam.fx * xd + cam.cx, cam.fy * yd + cam.cy], axis=1)
     if not jacobian:
         return Projection(px, None, X)
@@ -191,17 +197,8 @@ def intensity_jacobian(cam: CameraArrays, pose: HeadPose, scale: float, points: 
     (N, 6 + K) float64
     """
     M = (cam.R @ pose.R) * float(scale)
-    c0 = cam.R @ pose.t + cam.t
-    Q = X_cam - c0
-    Z = X_cam[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        iz = np.where(Z > 0, 1.0 / Z, np.nan)
-    x = X_cam[:, 0] * iz
-    y = X_cam[:, 1] * iz
-    if cam.has_distortion:
-        _, _, j00, j01, j10, j11 = distort_normalized_jacobian(x, y, cam.dist)
-    else:
-        j00, j01, j10, j11 = 1.0, 0.0, 0.0, 1.0
+    Q = X_cam - (cam.R @ pose.t + cam.t)
+    x, y, iz, _, _, j00, j01, j10, j11 = _normalised(cam, X_cam)
     gu = grad[:, 0] * cam.fx * iz
     gv = grad[:, 1] * cam.fy * iz
     u = np.empty_like(X_cam)
