@@ -25,10 +25,11 @@ from capture.errors import InputError
 from tracking.face.detection.crops import CROP_LANDMARKS  # the detector's crop convention
 from tracking.face.tracker.eyes import eye_centre
 from tracking.face.tracker.geometry import HeadPose
-from tracking.face.tracker.shaped import ShapedFace
+from tracking.face.tracker.landmarks import line_ends, line_extent, line_response
+from tracking.face.tracker.shaped import ShapedFace, shaped_face
 
-__all__ = ["box_landmarks", "refine_eyes", "model_landmarks", "pose_from_landmarks", "pose_from_views",
-           "PUPIL_LEFT", "PUPIL_RIGHT", "MOUTH_CENTRE"]
+__all__ = ["box_landmarks", "refine_eyes", "model_landmarks", "pose_from_landmarks", "pose_from_views", "find_corners",
+           "refine_by_corners", "PUPIL_LEFT", "PUPIL_RIGHT", "MOUTH_CENTRE", "CORNER_SHAPE_UNITS"]
 
 #: Candide vertices whose mean is the subject's left pupil / right pupil / mouth centre.
 PUPIL_LEFT: tuple[int, ...] = (67, 68, 71, 72)
@@ -208,3 +209,132 @@ def pose_from_views(landmarks: Mapping[str, np.ndarray], cameras: Mapping[str, C
     mid_model = 0.5 * (P[0] + P[1])
     t = eyes.mean(axis=0) - pose.R @ (s * mid_model)
     return HeadPose(pose.R, t), s
+
+
+#: Shape units :func:`refine_by_corners` adjusts (the eyes' and mouth's proportions).
+CORNER_SHAPE_UNITS: tuple[str, ...] = ("eyes_width", "eye_separation_distance", "eyes_vertical_position",
+                                       "mouth_width", "mouth_vertical_position")
+
+
+def find_corners(grey: np.ndarray, landmarks: np.ndarray, mouth_px: np.ndarray) -> dict[int, np.ndarray]:
+    """Eye and mouth corners near a first fit, as Candide vertex -> image point.
+
+    Parameters
+    ----------
+    grey : (H, W) float32 grey image
+    landmarks : (3, 2) float64, pixels: image-left eye centre, image-right eye centre, mouth centre
+    mouth_px : (2,) float64, pixels: the model's mouth centre in the first fit
+
+    Returns
+    -------
+    dict: some of 53, 56 (the subject's right eye: outer, inner corner), 23, 20 (left eye: inner,
+    outer), 64, 31 (mouth: right, left corner); an eye or the mouth is left out when its line's
+    ends are not where a face's could be (too narrow or wide, too far from the eye centre, the
+    mouth lopsided about the eyes' midline)
+    """
+    el, er = np.asarray(landmarks[0], dtype=np.float64), np.asarray(landmarks[1], dtype=np.float64)
+    d = float(np.linalg.norm(er - el))
+    out: dict[int, np.ndarray] = {}
+    if not d > 8:
+        return out
+    resp = line_response(grey, 0.03 * d)
+    for centre, (left_v, right_v) in ((el, (53, 56)), (er, (23, 20))):
+        ends = line_extent(resp, (centre[0] - 0.45 * d, centre[1] - 0.12 * d, centre[0] + 0.45 * d, centre[1] + 0.12 * d))
+        if ends is None:
+            continue
+        a, b = ends
+        width = b[0] - a[0]
+        if 0.35 * d <= width <= 0.75 * d and a[0] < centre[0] < b[0] and max(abs(a[1] - centre[1]), abs(b[1] - centre[1])) < 0.1 * d:
+            out[left_v], out[right_v] = a, b
+    m = np.asarray(mouth_px, dtype=np.float64)
+    ends = line_ends(resp, (m[0] - 0.6 * d, m[1] - 0.15 * d, m[0] + 0.6 * d, m[1] + 0.15 * d), level=0.5)
+    if ends is not None:
+        a, b = ends
+        mid = 0.5 * (el[0] + er[0])
+        if 0.5 * d <= b[0] - a[0] <= 1.3 * d and abs((mid - a[0]) - (b[0] - mid)) < 0.1 * d:
+            out[64], out[31] = a, b
+    return out
+
+
+def refine_by_corners(grey: np.ndarray, camera: Camera, face: ShapedFace, pose: HeadPose, landmarks: np.ndarray, *,
+                      shape_sd: float = 0.5, rot_sd_deg: float = 8.0, iterations: int = 6) -> tuple[HeadPose, ShapedFace]:
+    """Fit the first pose and the eyes' and mouth's proportions to the corners found in the image.
+
+    The pupils go on the eye centres found, the mouth centre loosely on the detector's, and the eye
+    and mouth corners (:func:`find_corners`) on theirs: Gauss-Newton on the reprojection errors,
+    over the position, a roll about the line of sight, a turn about the head's vertical axis and
+    :data:`CORNER_SHAPE_UNITS`, with Gaussian priors (the shape units around the face's, the roll
+    and turn around the first guess). The scale stays while fitting and is then reset to the
+    metric convention (:func:`tracking.face.candide.metric_scale`) for the new shape, the face
+    moved along the line of sight so that it keeps its size in the image.
+
+    Parameters
+    ----------
+    grey : (H, W) float32 grey image
+    camera : Camera
+    face : ShapedFace
+    pose : HeadPose, world frame (the first guess)
+    landmarks : (3, 2) float64, pixels: image-left eye, image-right eye, mouth centre (the eyes refined)
+
+    Returns
+    -------
+    pose : HeadPose, face : ShapedFace (the same when no corner is found)
+    """
+    from tracking.face.tracker.projection import camera_arrays, project_points, project_samples
+
+    cam = camera_arrays(camera)
+    model = face.model
+    V0 = face.vertices()
+    mouth_px = project_points(cam, pose, face.scale, V0[list(MOUTH_CENTRE)].mean(axis=0)[None])[0][0]
+    corners = find_corners(grey, landmarks, mouth_px)
+    if not corners:
+        return pose, face
+    su_idx = [model.su_index(k) for k in CORNER_SHAPE_UNITS]
+    # the points: both pupils (means of the iris vertices), then the corners found
+    # the pupils, the mouth centre the detector implies (loosely: the box does not place it well), the corners
+    W = [np.bincount(list(PUPIL_RIGHT), minlength=model.n_vertices) / 4.0,
+         np.bincount(list(PUPIL_LEFT), minlength=model.n_vertices) / 4.0,
+         np.bincount(list(MOUTH_CENTRE), minlength=model.n_vertices) / 2.0]
+    targets = [np.asarray(landmarks[k], dtype=np.float64) for k in range(3)]
+    for v, p in corners.items():
+        w = np.zeros(model.n_vertices)
+        w[v] = 1.0
+        W.append(w)
+        targets.append(p)
+    W = np.stack(W)
+    T = np.stack(targets)
+    dirs = np.einsum("mv,kvj->kmj", W, model.su_deltas[su_idx])
+    d_px = float(np.linalg.norm(T[1] - T[0]))
+    sd_px = np.full(len(T), max(0.5, 0.015 * d_px))
+    sd_px[2] *= 6.0
+    sd_px = np.repeat(sd_px, 2)
+    dsig = np.zeros(len(su_idx))
+    st = pose
+    # a roll about the line of sight and a turn about the head's vertical axis (the mouth's and the
+    # eyes' midpoints shift apart as the head turns); not a nod: corners in one image cannot tell it
+    # from the face's proportions, and the first guess (level) is kept
+    sight = st.t - camera.center_world
+    sight /= np.linalg.norm(sight)
+    for _ in range(iterations):
+        V = V0 + np.tensordot(dsig, model.su_deltas[su_idx], axes=(0, 0))
+        pr = project_samples(cam, st, face.scale, W @ V, dirs)
+        r = (pr.px - T).ravel() / sd_px
+        J6 = pr.J.reshape(-1, pr.J.shape[2]) / sd_px[:, None]
+        axes = np.stack([sight, st.R[:, 1]], axis=1)
+        J = np.concatenate([J6[:, :3] @ axes, J6[:, 3:]], axis=1)
+        n = J.shape[1]
+        P = np.zeros(n)
+        P[0:2] = 1.0 / np.radians(rot_sd_deg) ** 2
+        P[2:5] = 1.0 / 0.02**2
+        P[5:] = 1.0 / shape_sd**2
+        g = J.T @ r + np.r_[np.zeros(5), dsig * P[5:]]
+        delta = -np.linalg.solve(J.T @ J + np.diag(P), g)
+        st = st.updated(axes @ delta[0:2], delta[2:5])
+        dsig = dsig + delta[5:]
+    sigma = np.array(face.sigma, dtype=np.float64)
+    sigma[su_idx] += dsig
+    new = shaped_face(model, sigma, face.eye_corner_distance_m, au_keys=face.au_keys)
+    # keep the image size: scale the model origin's distance from the camera by the scale's change
+    c = camera.center_world
+    t = c + (st.t - c) * (new.scale / face.scale)
+    return HeadPose(st.R, t), new

@@ -34,7 +34,7 @@ from tracking.face.detection.detect import detect  # the eigenface detector's pu
 from tracking.face.tracker.appearance import Appearance, blend_albedo
 from tracking.face.tracker.geometry import HeadPose
 from tracking.face.tracker.image import PreparedFrame, as_grey01, prepare_crop, prepare_frame
-from tracking.face.tracker.initialise import box_landmarks, pose_from_views, refine_eyes
+from tracking.face.tracker.initialise import box_landmarks, pose_from_views, refine_by_corners, refine_eyes
 from tracking.face.tracker.lost import Assessment, ResidualHistory, assess
 from tracking.face.tracker.photometric import FixedBasis, initial_light
 from tracking.face.tracker.projection import camera_arrays, facing, project_points, project_samples
@@ -88,6 +88,9 @@ class TrackerSettings:
         (perpendicular to it) towards the camera, turned only as its eye line shows (the rig's
         world has +Y up; with a guessed camera the world is the camera's frame, up -Y). None: the
         face is taken to look straight at the camera.
+    fit_corners : bool
+        With one camera, fit the first pose and the eyes' and mouth's proportions to the eye and
+        mouth corners found in the image (:func:`~tracking.face.tracker.initialise.refine_by_corners`).
     """
 
     detect_every: int = 1
@@ -103,6 +106,7 @@ class TrackerSettings:
     adapt_rate: float = 0.25
     adapt_every: int = 3
     world_up: tuple[float, float, float] | None = (0.0, 1.0, 0.0)
+    fit_corners: bool = True
 
 
 @dataclass(frozen=True)
@@ -182,6 +186,7 @@ class FaceTracker:
         self.state_light: dict = {}
         self.last_pose: HeadPose | None = None
         self.unfit = 0  # detections in a row that did not fit the learnt appearance
+        self.shape_fitted = False
 
     # ------------------------------------------------------------------ helpers
     def _roi(self, cam, state: FaceState, margin: float = 0.3):
@@ -407,6 +412,13 @@ class FaceTracker:
             self.history = ResidualHistory()
         if self.appearance is None:
             self.unfit = 0
+            if self.settings.fit_corners and len(landmarks) == 1 and not self.shape_fitted:
+                # one view: the eyes' and mouth's proportions from their corners (several views measure the face instead)
+                (name, lm), = landmarks.items()
+                pose2, face2 = refine_by_corners(as_grey01(images[name]), self.cameras[name], self.face, start.pose, lm)
+                self.face = face2
+                self.shape_fitted = True  # the shape is fitted once, then fixed
+                start = FaceState(pose2, start.coef, start.light)
             views = self._views(images, start, self._ones)
             if not views:
                 return FrameResult(False, None, None, 0.0, "the face found is outside the cameras' views")
@@ -434,8 +446,9 @@ class FaceTracker:
             res = fit_frame(views, self.face.geometry, self.face.scale, st0, prediction=st0, priors=wide,
                             schedule=((2, 8, "huber"), (1, 4, "tukey"), (0, 3, "tukey")))
             verdict = assess(res.stats, self.history)
-            # the fit whose residual is lowest against the face's usual noise level
-            score = self._relative_residual(res)
+            # the fit whose residual is lowest against the face's usual noise level, among those that
+            # still see the face (a start turned the wrong way can fit its few samples left very well)
+            score = self._relative_residual(res) if not verdict.lost else float("inf")
             if best is None or score < best[2]:
                 best = (res, verdict, score)
         if best is None:
