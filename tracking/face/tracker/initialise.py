@@ -262,9 +262,8 @@ def refine_by_corners(grey: np.ndarray, camera: Camera, face: ShapedFace, pose: 
 
     The pupils go on the eye centres found, the mouth centre loosely on the detector's, and the eye
     and mouth corners (:func:`find_corners`) on theirs: Gauss-Newton on the reprojection errors,
-    over the position, a roll about the line of sight, a turn about the head's vertical axis and
-    :data:`CORNER_SHAPE_UNITS`, with Gaussian priors (the shape units around the face's, the roll
-    and turn around the first guess). The scale stays while fitting and is then reset to the
+    over the position, a roll about the line of sight and :data:`CORNER_SHAPE_UNITS`, with Gaussian
+    priors (the shape units around the face's, the roll around the first guess). The scale stays while fitting and is then reset to the
     metric convention (:func:`tracking.face.candide.metric_scale`) for the new shape, the face
     moved along the line of sight so that it keeps its size in the image.
 
@@ -310,9 +309,8 @@ def refine_by_corners(grey: np.ndarray, camera: Camera, face: ShapedFace, pose: 
     sd_px = np.repeat(sd_px, 2)
     dsig = np.zeros(len(su_idx))
     st = pose
-    # a roll about the line of sight and a turn about the head's vertical axis (the mouth's and the
-    # eyes' midpoints shift apart as the head turns); not a nod: corners in one image cannot tell it
-    # from the face's proportions, and the first guess (level) is kept
+    # only a roll about the line of sight: corners in one image cannot tell a turn or a nod of the
+    # head from the face's proportions, and the first guess (level, towards the camera) is kept
     sight = st.t - camera.center_world
     sight /= np.linalg.norm(sight)
     for _ in range(iterations):
@@ -320,17 +318,16 @@ def refine_by_corners(grey: np.ndarray, camera: Camera, face: ShapedFace, pose: 
         pr = project_samples(cam, st, face.scale, W @ V, dirs)
         r = (pr.px - T).ravel() / sd_px
         J6 = pr.J.reshape(-1, pr.J.shape[2]) / sd_px[:, None]
-        axes = np.stack([sight, st.R[:, 1]], axis=1)
-        J = np.concatenate([J6[:, :3] @ axes, J6[:, 3:]], axis=1)
+        J = np.concatenate([J6[:, :3] @ sight[:, None], J6[:, 3:]], axis=1)
         n = J.shape[1]
         P = np.zeros(n)
-        P[0:2] = 1.0 / np.radians(rot_sd_deg) ** 2
-        P[2:5] = 1.0 / 0.02**2
-        P[5:] = 1.0 / shape_sd**2
-        g = J.T @ r + np.r_[np.zeros(5), dsig * P[5:]]
+        P[0] = 1.0 / np.radians(rot_sd_deg) ** 2
+        P[1:4] = 1.0 / 0.02**2
+        P[4:] = 1.0 / shape_sd**2
+        g = J.T @ r + np.r_[np.zeros(4), dsig * P[4:]]
         delta = -np.linalg.solve(J.T @ J + np.diag(P), g)
-        st = st.updated(axes @ delta[0:2], delta[2:5])
-        dsig = dsig + delta[5:]
+        st = st.updated(delta[0] * sight, delta[1:4])
+        dsig = dsig + delta[4:]
     sigma = np.array(face.sigma, dtype=np.float64)
     sigma[su_idx] += dsig
     new = shaped_face(model, sigma, face.eye_corner_distance_m, au_keys=face.au_keys)
