@@ -1,16 +1,17 @@
 """One frame's fit: head pose, animation units and each view's lighting, by robust Gauss-Newton.
 
 For every view (camera) the texture samples are placed by the current parameters
-(:class:`~tracking.face.tracker.geometry.SampleBases`), projected
-(:func:`~tracking.face.tracker.projection.project_samples`, with its Jacobian), and the frame is
-looked up there (:meth:`~tracking.face.tracker.image.PreparedFrame.sample`). The residual is the
-warped intensity minus the predicted texture (:mod:`tracking.face.tracker.photometric`), and the
-Jacobian of the warped intensity is the image gradient times the pixel Jacobian (forward-additive
-Lucas-Kanade). All views share the pose and the units; each view has its own lighting
-coefficients. The normal equations of all views, each view's residuals in units of its own
-robust noise level, are summed with Gaussian priors (the units near zero, and the motion
-prediction) and solved with Levenberg-Marquardt damping; a step that raises the cost is retried
-with more damping.
+(:class:`~tracking.face.tracker.geometry.LevelGeometry`), projected
+(:func:`~tracking.face.tracker.projection.project_points`), and the frame is looked up there
+(:meth:`~tracking.face.tracker.image.PreparedFrame.sample`). The residual is the warped intensity
+minus the predicted texture (:mod:`tracking.face.tracker.photometric`), and the Jacobian of the
+warped intensity is the image gradient times the pixel Jacobian
+(:func:`~tracking.face.tracker.projection.intensity_jacobian`: forward-additive Lucas-Kanade).
+All views share the pose and the units; each view has its own lighting coefficients. The normal
+equations of all views, each view's residuals in units of its own robust noise level, are summed
+with Gaussian priors (the units near zero, and the motion prediction) and solved with
+Levenberg-Marquardt damping; units held at a bound (0: at rest) the gradient pushes past sit out
+the step; a step that raises the cost is undone and the damping raised.
 
 Coarse to fine (:data:`DEFAULT_SCHEDULE`): the coarse texture grid on a coarse pyramid level
 first (wide basin, Huber weights), then finer grids (Tukey weights), each on the pyramid level
