@@ -197,6 +197,11 @@ def pose_from_views(landmarks: Mapping[str, np.ndarray], cameras: Mapping[str, C
     pose = pose_from_landmarks(landmarks[best], cameras[best], face, up_world, middle if len(names) > 1 else None)
     if len(names) == 1:
         return pose, None
+    if up_world is not None:
+        # every camera's eye line says how the face is rolled: their mean rotation (chordal)
+        Rs = [pose_from_landmarks(landmarks[n], cameras[n], face, up_world, middle).R for n in names]
+        U, _, Vt = np.linalg.svd(np.sum(Rs, axis=0))
+        pose = HeadPose(U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt, pose.t)
     eyes = np.zeros((2, 3))
     for k in range(2):  # image-left eye and image-right eye: the same eye in every camera facing the face
         rays = []
