@@ -63,7 +63,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     files = sorted(HERE.glob("bench_*.py"))
     if args.names:
-        files = [f for f in files if f.stem.removeprefix("bench_") in args.names]
+        wanted = {n.replace("-", "_") for n in args.names}  # "face-tracking" names bench_face_tracking.py
+        files = [f for f in files if f.stem.removeprefix("bench_") in wanted]
         if not files:
             print(f"bench: no benchmark named {args.names}", file=sys.stderr)
             return 2

@@ -417,8 +417,12 @@ def track() -> None:
 @click.option("--cameras", help="Comma-separated camera names to use (default: every camera the take and the rig share).")
 @click.option("--start", type=click.IntRange(min=0), default=0, show_default=True, help="First take frame.")
 @click.option("--end", type=click.IntRange(min=1), help="Take frame to stop before (default: the last frame).")
-@click.option("--vertices-px", is_flag=True, help="Add each tracked frame's 113 Candide vertices in every camera, pixels.")
-@click.option("--overlay", type=click.Path(dir_okay=False), help="A video of the fitted mesh on the frames (an image for a still).")
+@click.option("--vertices-px", is_flag=True, help='Add to each tracked frame "vertices_px": {"<camera>": [[u, v], ...]}: the 113 Candide '
+                   'vertices projected into every camera, pixels, in the model file\'s order.')
+@click.option("--overlay", type=click.Path(dir_okay=False),
+              help="Write a video (MP4, H.264) of the fitted mesh drawn on the frames, the cameras side by side in one "
+                   "picture, each labelled with its name and the frame, with a confidence bar; for a still image, an "
+                   "image (.png/.jpg) or a one-frame video.")
 @click.option("--eye-corner-distance", "ecd", type=float, metavar="METRES",
               help="With one camera, the face's assumed size: its outer eye corners this far apart (default 0.09).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
@@ -426,13 +430,32 @@ def track() -> None:
 def track_face(ctx, take, rig, output, cameras, start, end, vertices_px, overlay, ecd, as_json) -> None:
     """Track head pose and animation units with the Candide-3 model: TAKE --rig rig.json -o face.json.
 
-    TAKE is a take folder (with --rig), one video file or one still image. Without a rig a
-    pinhole camera is guessed (focal length = image width) and the pose is in that camera's frame;
-    its depth is then only as good as that guess. The face is found by the eigenface detector, its
-    pose and animation units followed frame by frame by fitting the Candide-3 model's texture
-    (analysis by synthesis), and found again when it is lost (covered, out of view). face.json
-    gets every frame: tracked ones with rotation, translation (metres, the rig's world), the
-    animation units and a confidence, the others "tracked": false.
+    TAKE is a take folder (with --rig), one video file or one still image.
+    Without a rig a pinhole camera is guessed (focal length = image width,
+    principal point at the centre) and the pose is in that camera's frame (+Z
+    forward, +Y down); its depth is then only as good as that guess and the
+    assumed face size (--eye-corner-distance), and a warning says so. With
+    several cameras the model is fitted to all views at once and the pose is
+    metric in the rig's world.
+
+    The face is found by the eigenface detector; its pose and animation units
+    are followed frame by frame by fitting the Candide-3 model's texture
+    (analysis by synthesis), and it is found again when lost (covered, out of
+    view). face.json (markerless.face v1) has every frame of the take: tracked
+    ones with rotation, translation (metres), the animation units and a
+    confidence in [0, 1]; the others, and frames outside --start/--end,
+    "tracked": false. A take in which no face is ever found is not an error:
+    every frame is written untracked and a warning says so.
+
+    Bad input (a camera the rig or take lacks, a frame range past the end, a
+    rig with NaN, an unreadable file) exits with status 2 and one line naming
+    it; nothing is written unless the whole run succeeds.
+
+    \b
+    Examples:
+      markerless track face TAKE --rig TAKE/truth/rig.json -o face.json --overlay face.mp4
+      markerless track face clip.mp4 -o face.json --vertices-px
+      markerless track face photo.jpg -o face.json --overlay photo-mesh.png
     """
     from markerless.track_face_app import run
 
@@ -573,12 +596,16 @@ _SYNTH_PRESETS = ["calib-stereo", "calib-ring4", "face-mono", "face-stereo", "wa
 @click.option("--light-change", type=float, metavar="SECONDS", help="Face presets: the light switches at this time (see below).")
 @click.option("--cover", metavar="START:COUNT", help="Face presets: a card covers the face in every camera for these frames.")
 @click.option("--away", metavar="START:COUNT", help="Face presets: the head is out of every camera's view for these frames.")
+@click.option("--all-units", is_flag=True, help="Face presets: animate every tracked animation unit (see below).")
+@click.option("--face-distance", type=float, metavar="METRES",
+              help="Face presets: the cameras' distance from the head (default 0.7; see below).")
 @click.option("--overwrite", is_flag=True, help="Replace an existing take folder (once the new one is complete).")
 @click.option("--workers", type=click.IntRange(min=1), help="Rendering processes (default: CPUs, at most 4).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @click.pass_context
 def synth(ctx, preset, spec, output, seed, cameras, size, seconds, fps, motion, noise, keypoints, keypoint_noise,
-          keypoint_dropout, no_videos, light_change, cover, away, overwrite, workers, as_json) -> None:
+          keypoint_dropout, no_videos, light_change, cover, away, all_units, face_distance, overwrite, workers,
+          as_json) -> None:
     """Render a synthetic take with exact ground truth (TAKE/truth/).
 
     \b
@@ -597,7 +624,13 @@ def synth(ctx, preset, spec, output, seed, cameras, size, seconds, fps, motion, 
     matte card 12 cm in front of the face, covering it in every camera, for COUNT frames from
     frame START; --away START:COUNT moves the whole head 2 m sideways, out of every camera's
     view, for those frames. truth/face.json lists the frames (covered_frames, away_frames,
-    light_change_frame); frames away are untracked there.
+    light_change_frame); frames away are untracked there. The head turns within +-40 deg of
+    yaw and +-25 of pitch and makes one expression at a time: by default six of the nine
+    tracked animation units (jaw drop, brows raised, lip stretch, smile, blink); --all-units
+    adds brow lowerer, upper lip raiser and lip corner depressor (a take of 5 s or more gives
+    every unit its turn). --face-distance sets how far the cameras are from the head: at
+    640x480 the face (the Candide mesh, cheek to cheek) is 87-115 px wide (5-95 %, median 101)
+    at the default 0.7 m, 113-152 px (median 133) at 0.55 m.
 
     Nothing is written unless the whole take renders: it is built in a temporary folder
     beside OUTPUT and renamed into place at the end.
@@ -620,7 +653,8 @@ def synth(ctx, preset, spec, output, seed, cameras, size, seconds, fps, motion, 
         opts = SynthOptions(preset=preset, seed=seed, cameras=cameras, size=parse_size(size) if size else None,
                             seconds=seconds, fps=fps, motion=motion, noise=noise, light_change=light_change,
                             cover=parse_frames(cover, "cover") if cover else None,
-                            away=parse_frames(away, "away") if away else None)
+                            away=parse_frames(away, "away") if away else None, all_units=all_units,
+                            face_distance=face_distance)
     from dataclasses import replace
 
     opts = replace(opts, keypoints=keypoints, keypoint_noise=keypoint_noise, keypoint_dropout=keypoint_dropout,

@@ -157,18 +157,21 @@ def run(take: str | os.PathLike, *, rig: str | os.PathLike | None = None, output
     capture.errors.MarkerlessError
         Bad input (exit code 2); nothing is written.
     """
-    import numpy as np
-
     from capture.errors import InputError
+    from markerless.face_output import face_vertices_px, write_face_output
     from tracking.face.candide import DEFAULT_EYE_CORNER_DISTANCE_M, load_candide
-    from tracking.face.facefile import write_face_json
     from tracking.face.tracker.driver import track_face
     from tracking.face.tracker.tracker import TrackerSettings
 
     take_path = Path(take)
     out_path = Path(output)
-    if out_path.exists() and out_path.is_dir():
-        raise InputError(f"-o {out_path} is a folder; give the face.json file to write")
+    for opt, p in (("-o", out_path), ("--overlay", Path(overlay) if overlay else None)):
+        if p is None:
+            continue
+        if p.is_dir():
+            raise InputError(f"{opt} {p} is a folder; give the file to write")
+        if not p.absolute().parent.is_dir():
+            raise InputError(f"{opt} {p}: the folder {p.absolute().parent} does not exist")
     ecd = DEFAULT_EYE_CORNER_DISTANCE_M if eye_corner_distance_m is None else float(eye_corner_distance_m)
     if not (math.isfinite(ecd) and 0.03 < ecd < 0.2):
         raise InputError(f"--eye-corner-distance must be in metres between 0.03 and 0.2, not {eye_corner_distance_m}")
@@ -193,27 +196,23 @@ def run(take: str | os.PathLike, *, rig: str | os.PathLike | None = None, output
             bar.stop()
     track = out.track
     model = load_candide()
-    extra = None
-    verts = None
-    if vertices_px or overlay:
-        from tracking.face.tracker.driver import vertices_px as project_vertices
-
-        verts = project_vertices(track, rig_obj, names, model)
-    if vertices_px:
-        extra = {f: {"vertices_px": {n: np.round(v, 3).tolist() for n, v in per.items()}} for f, per in verts.items()}
-    info = dict(track.info)
-    info.update({"source": str(take_path), "camera_guessed": bool(guessed)})
-    from dataclasses import replace
-
-    track = replace(track, info=info)
+    verts = face_vertices_px(track, rig_obj, names) if (vertices_px or overlay) else None
     n_tracked = int(track.tracked[start:stop].sum())
     if n_tracked == 0:
         warnings.append(f"no face was found in any of the {stop - start} frames: every frame is written untracked")
-    if overlay:
-        _write_overlay(Path(overlay), source, kind, names, start, stop, verts, track, model, fps)
-    write_face_json(out_path, track, frame_extra=extra)
+    written = []
+    try:
+        if overlay:
+            _write_overlay(Path(overlay), source, kind, names, start, stop, verts, track, model, fps)
+            written.append(Path(overlay))
+        write_face_output(out_path, track, vertices_px=vertices_px, vertices=verts, warnings=warnings,
+                          info={"source": str(take_path), "camera_guessed": bool(guessed)})
+    except BaseException:
+        for p in written:  # the overlay alone would be a partial result
+            p.unlink(missing_ok=True)
+        raise
     return {"output": str(out_path), "frames": stop - start, "tracked": n_tracked, "cameras": list(names),
-            "frame_range": [start, stop], "camera_guessed": guessed, "warnings": warnings,
+            "frame_range": [start, stop], "camera_guessed": guessed, "warnings": list(dict.fromkeys([*track.info.get("warnings", []), *warnings])),
             "overlay": str(overlay) if overlay else None}
 
 

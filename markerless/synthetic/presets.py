@@ -34,6 +34,8 @@ from capture.errors import FileFormatError, InputError
 __all__ = ["SynthOptions", "PRESETS", "parse_size", "parse_frames", "synthesize", "preset_help", "ScenePlan", "scene_plan", "render_plan_frame"]
 
 TAKE_FORMAT_NOTE = "rendered by markerless synth"
+#: Face presets: the cameras' distance from the head's neck pivot (metres) unless told otherwise.
+FACE_DISTANCE_M = 0.7
 
 
 @dataclass(frozen=True)
@@ -73,6 +75,12 @@ class SynthOptions:
         Face takes: a card covers the face in every camera for these frames.
     away : (start, count) or None
         Face takes: the head is out of every camera's view for these frames.
+    all_units : bool
+        Face takes: animate every tracked unit (:data:`tracking.face.candide.TRACKED_AUS`), not
+        only :data:`markerless.synthetic.face.ANIMATED_AUS`.
+    face_distance : float or None
+        Face takes: distance from the cameras to the head's neck pivot along their axis, metres
+        (default 0.7: the face 87-115 px wide at 640x480, 5-95 % over the take; 0.55: 113-152 px).
     """
 
     preset: str
@@ -91,6 +99,8 @@ class SynthOptions:
     light_change: float | None = None
     cover: tuple[int, int] | None = None
     away: tuple[int, int] | None = None
+    all_units: bool = False
+    face_distance: float | None = None
 
 
 @dataclass(frozen=True)
@@ -210,8 +220,12 @@ def _resolve(opts: SynthOptions) -> tuple[_Preset, SynthOptions]:
         raise InputError(f"--keypoint-noise must be between 0 and 100 pixels, not {opts.keypoint_noise}")
     if not (0 <= float(opts.keypoint_dropout) < 1):
         raise InputError(f"--keypoint-dropout must be a fraction in [0, 1), not {opts.keypoint_dropout}")
-    if (opts.light_change is not None or opts.cover is not None or opts.away is not None) and p.performance != "face":
-        raise InputError(f"--light-change, --cover and --away are for the face presets, not {opts.preset}")
+    if (opts.light_change is not None or opts.cover is not None or opts.away is not None or opts.all_units
+            or opts.face_distance is not None) and p.performance != "face":
+        raise InputError(f"--light-change, --cover, --away, --all-units and --face-distance are for the face presets, "
+                         f"not {opts.preset}")
+    if opts.face_distance is not None and not (0.35 <= float(opts.face_distance) <= 3.0):
+        raise InputError(f"--face-distance must be between 0.35 and 3 metres, not {opts.face_distance}")
     motion = opts.motion
     if p.performance == "bvh" and motion is None:
         raise InputError("preset bvh4 needs --motion FILE.bvh")
@@ -246,14 +260,15 @@ class _Plan:
 def _make_rig(p: _Preset, o: SynthOptions):
     from markerless.synthetic.virtual_rig import ring_rig, stereo_rig
 
+    distance = FACE_DISTANCE_M if o.face_distance is None else float(o.face_distance)
     if p.rig == "stereo":
         if p.performance == "face":
-            return stereo_rig(o.size, baseline_m=0.12, seed=o.seed, distance_m=0.7, height_m=1.5)
+            return stereo_rig(o.size, baseline_m=0.12, seed=o.seed, distance_m=distance, height_m=1.5)
         return stereo_rig(o.size, baseline_m=0.12, seed=o.seed)
     if p.rig == "mono":
         from calibration.rig import Rig
 
-        rig = stereo_rig(o.size, baseline_m=0.02, seed=o.seed, distance_m=0.7, height_m=1.5)
+        rig = stereo_rig(o.size, baseline_m=0.02, seed=o.seed, distance_m=distance, height_m=1.5)
         return Rig((rig.cameras[0],), {"synthetic": {"kind": "mono", "seed": o.seed}})
     return ring_rig(o.cameras, radius_m=3.0, height_m=1.6, size=o.size, seed=o.seed)
 
@@ -357,12 +372,13 @@ def _plan(p: _Preset, o: SynthOptions) -> _Plan:
         if o.motion is not None:
             plan.info["motion_source"] = Path(o.motion).name
     elif p.performance == "face":
-        from markerless.synthetic.face import face_performance
+        from markerless.synthetic.face import ANIMATED_AUS, face_performance
         from markerless.synthetic.face_events import face_events
         from markerless.synthetic.scene import lighting_sequence, scene_meshes
+        from tracking.face.candide import TRACKED_AUS
         from tracking.face.facefile import write_face_json
 
-        perf = face_performance(n, o.fps, o.seed, pivot_m=(0.0, 1.45, 0.0))
+        perf = face_performance(n, o.fps, o.seed, pivot_m=(0.0, 1.45, 0.0), animated=TRACKED_AUS if o.all_units else ANIMATED_AUS)
         events = face_events(n, o.fps, o.light_change, o.cover, o.away, seed=o.seed)
         lights = events.lighting(lighting_sequence(n, o.fps, o.seed))
         scene = scene_meshes(o.seed)
@@ -375,6 +391,10 @@ def _plan(p: _Preset, o: SynthOptions) -> _Plan:
         plan.face_track = track
         plan.truth["face.json"] = lambda path: write_face_json(path, plan.face_track)
         plan.info["performance"] = "face"
+        if o.all_units:
+            plan.info["animated_units"] = list(TRACKED_AUS)
+        if o.face_distance is not None:
+            plan.info["face_distance_m"] = float(o.face_distance)
     return plan
 
 
@@ -718,7 +738,8 @@ def options_from_spec(path: str | os.PathLike) -> SynthOptions:
 
     Format: ``{"format": "markerless.scene", "version": 1, "preset": ..., "seed": ..., "cameras": ...,
     "size": [w, h], "seconds": ..., "fps": ..., "noise": ..., "calib_frames": ..., "motion": path,
-    "light_change": seconds, "cover": [start, count], "away": [start, count]}``;
+    "light_change": seconds, "cover": [start, count], "away": [start, count], "all_units": bool,
+    "face_distance": metres}``;
     a relative ``motion`` is relative to the spec file.
     """
     from capture.jsonfile import read_json, require
@@ -739,6 +760,10 @@ def options_from_spec(path: str | os.PathLike) -> SynthOptions:
         kw["motion"] = (Path(path).parent / require(doc, "motion", path, types=str)).resolve()
     if "light_change" in doc:
         kw["light_change"] = float(require(doc, "light_change", path, types=(int, float)))
+    if "all_units" in doc:
+        kw["all_units"] = bool(require(doc, "all_units", path, types=bool))
+    if "face_distance" in doc:
+        kw["face_distance"] = float(require(doc, "face_distance", path, types=(int, float)))
     for key in ("cover", "away"):
         if key in doc:
             v = require(doc, key, path, types=list)

@@ -60,3 +60,26 @@ def test_the_card_covers_the_face_in_both_cameras_and_the_truth_says_what_happen
     assert truth.tracked.tolist() == [f not in (7, 8) for f in range(12)]
     with pytest.raises(InputError):
         occluder(np.zeros(3), np.zeros(3))
+
+
+def test_all_units_animates_every_tracked_unit_and_face_distance_brings_the_head_closer():
+    from markerless.synthetic.face import ANIMATED_AUS
+    from markerless.synthetic.presets import SynthOptions, scene_plan
+    from tracking.face.candide import TRACKED_AUS
+
+    def moving(track):
+        return {n for k, n in enumerate(track.au_names) if np.ptp(track.au[:, k]) >= 0.05}
+
+    base = scene_plan(SynthOptions("face-stereo", seed=4, seconds=5.0))
+    assert moving(base.face_track) == set(ANIMATED_AUS) < set(TRACKED_AUS)
+    every = scene_plan(SynthOptions("face-stereo", seed=4, seconds=5.0, all_units=True))
+    assert moving(every.face_track) == set(TRACKED_AUS)
+    near = scene_plan(SynthOptions("face-mono", seed=4, face_distance=0.55))
+    far = scene_plan(SynthOptions("face-mono", seed=4))
+    # the head's pose in the camera is the same; only the camera moved 0.15 m nearer along its axis
+    d_near = np.linalg.norm(near.face_track.translation_m[0] - near.rig.cameras[0].center_world)
+    d_far = np.linalg.norm(far.face_track.translation_m[0] - far.rig.cameras[0].center_world)
+    assert d_far - d_near == pytest.approx(0.15, abs=0.01)
+    for bad in (SynthOptions("face-mono", face_distance=0.1), SynthOptions("walk4", all_units=True)):
+        with pytest.raises(InputError, match="face-distance|face presets"):
+            scene_plan(bad)
