@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -44,8 +44,10 @@ __all__ = [
     "MIN_FACING",
 ]
 
-#: (texture level, iterations, robust weights) from coarse to fine.
-DEFAULT_SCHEDULE: tuple[tuple[int, int, str], ...] = ((2, 4, "huber"), (1, 3, "tukey"), (0, 2, "tukey"))
+#: (texture level, iterations, robust weights) from coarse to fine: with a motion prediction a
+#: frame needs few steps (measured on the face takes at 640 x 480: more iterations change the
+#: pose by under 0.05 degrees).
+DEFAULT_SCHEDULE: tuple[tuple[int, int, str], ...] = ((2, 2, "huber"), (1, 2, "tukey"), (0, 1, "tukey"))
 #: Samples whose surface is seen more obliquely than this (cosine) are not used.
 MIN_FACING = 0.2
 
@@ -266,13 +268,18 @@ def fit_frame(views: Sequence[ViewInput], geometry: Sequence[LevelGeometry], sca
     lam = 1e-3
     it_total = 0
     best = None
-    for level, iters, kind in schedule:
+    for li, (level, iters, kind) in enumerate(schedule):
         geo = geometry[level]
         img_levels = [image_level_for(_spacing_px(v.cam, state.pose, scale, geo.spacing), len(v.frame.levels))
                       for v in views]
         sigmas = None
         best = None  # (state, evaluations, cost) of the best point of this level
+        last_level = li == len(schedule) - 1
         for it in range(iters + 1):
+            if it == iters and not last_level:
+                # a coarser level's last step is taken on trust: the next level's first evaluation checks it
+                best = (state, best[1], best[2]) if best is not None else None
+                break
             evs = [_eval_view(v, geo, level, state, scale, il, jacobian=it < iters) for v, il in zip(views, img_levels)]
             if sigmas is None:  # fixed within a level, so that its costs compare
                 sigmas = [robust_scale(ev.r[ev.valid]) if ev.valid.any() else 1.0 for ev in evs]
@@ -299,10 +306,14 @@ def fit_frame(views: Sequence[ViewInput], geometry: Sequence[LevelGeometry], sca
                 w = ev.wfix * robust_weights(z, kind)
                 k = K[nm]
                 J = np.concatenate([ev.Jg, -ev.B], axis=1) / sg  # (N, 6 + A + k), residuals in noise units
-                idx = np.r_[0:6 + A, o:o + k]
                 Jw = J * w[:, None]
-                H[np.ix_(idx, idx)] += Jw.T @ J
-                g[idx] += Jw.T @ z
+                if len(views) == 1:
+                    H += Jw.T @ J
+                    g += Jw.T @ z
+                else:
+                    idx = np.r_[0:6 + A, o:o + k]
+                    H[np.ix_(idx, idx)] += Jw.T @ J
+                    g[idx] += Jw.T @ z
                 o += k
             Pd = np.zeros(n_par)
             pg = np.zeros(n_par)
@@ -328,17 +339,24 @@ def fit_frame(views: Sequence[ViewInput], geometry: Sequence[LevelGeometry], sca
                 lam *= 10
                 continue
             state = _apply(state, delta, names, A, K, priors)
-        state = best[0]
+        if best is not None:
+            state = best[0]
     stats = _stats(views, best[1], state, kind)
     return FitResult(state, stats, best[2], it_total)
 
 
 def _prior_cost(state: FaceState, pred: FaceState, priors: Priors) -> float:
     dr = _rotvec(state.pose.R @ pred.pose.R.T)
-    return (float(np.sum(dr**2)) / priors.motion_rot_sd**2
-            + float(np.sum((state.pose.t - pred.pose.t) ** 2)) / priors.motion_t_sd**2
-            + float(np.sum(state.coef**2 / np.square(priors.coef_sd)))
-            + float(np.sum((state.coef - pred.coef) ** 2 / np.square(priors.motion_coef_sd))))
+    dt = state.pose.t - pred.pose.t
+    dc = state.coef - pred.coef
+    return (float(dr @ dr) / priors.motion_rot_sd**2 + float(dt @ dt) / priors.motion_t_sd**2
+            + float(np.dot(state.coef * state.coef, _inv_sq(priors.coef_sd, state.coef.shape)))
+            + float(np.dot(dc * dc, _inv_sq(priors.motion_coef_sd, dc.shape))))
+
+
+def _inv_sq(sd, shape) -> np.ndarray:
+    """1 / sd**2 broadcast to ``shape`` (0 for an infinite sd)."""
+    return np.broadcast_to(1.0 / np.square(np.asarray(sd, dtype=np.float64)), shape)
 
 
 def _stats(views, evs, state, kind) -> dict:
@@ -365,10 +383,7 @@ def _stats(views, evs, state, kind) -> dict:
 
 
 def _facing_weight(cosv: np.ndarray) -> np.ndarray:
-    """Trust in a sample seen at an angle: the surface's foreshortening blurs what its pixels show
-    (the texture the model was learnt from is sharper), so oblique samples count less."""
-    import os
-    p = float(os.environ.get("FACEPOW", "1"))
-    if p == 1:
-        return np.clip((cosv - MIN_FACING) * (1.0 / 0.3), 0.0, 1.0)
-    return np.clip(cosv, 0.0, 1.0) ** p * (cosv > MIN_FACING)
+    """Trust in a sample seen at an angle: a ramp from 0 at :data:`MIN_FACING` to 1 at 0.3 more
+    (the surface's foreshortening blurs what its pixels show, and at a grazing angle a small pose
+    error moves it far)."""
+    return np.clip((cosv - MIN_FACING) * (1.0 / 0.3), 0.0, 1.0)
